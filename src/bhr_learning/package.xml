@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>bhr_learning</name>
+  <version>0.1.0</version>
+  <description>Motor babbling and self-exploration, the experience recorder, datasets from bags, and the learners (k-means/silhouette, SOM, LVQ, PONNET).</description>
+  <maintainer email="bhr@example.org">BHR developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>bhr_driver</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""Head camera (USB device, video file or simulated render), egomotion (fixation point) and colour-marker tracking."""
