@@ -1,0 +1,637 @@
+"""One simulated Dynamixel AX-12A: its control table, Protocol 1.0 instruction semantics and motion.
+
+Written from the AX-12A e-Manual (Protocol 1.0) and deliberately independent of the driver's codec
+(``bhr_driver.protocol`` / ``bhr_driver.ax12``), so that the two check each other on the wire.
+
+Motion model (all time from the caller, in simulated seconds; no sleeps):
+
+* Joint mode (CW or CCW angle limit non-zero), torque enabled and torque limit > 0: the position
+  follows the goal through a first-order lag of time constant ``tau`` (``dp/dt = (goal - p) / tau``),
+  with the speed clipped to the commanded moving speed (0 = no speed control) and to the no-load speed.
+* Wheel mode (both angle limits 0): the speed follows the moving speed register (bit 10 = CW) capped by
+  the no-load speed; the goal position is ignored.
+* The position can never pass the mechanical stops of the physical joint (converted to ticks through
+  the mounting) nor the 0..1023 range of the potentiometer.
+* Load (present load magnitude 0..1023 = fraction of the maximum torque, bit 10 = CW):
+  free motion: ``free_load_fraction * 1023 * |v| / v_no_load`` in the direction of motion;
+  pushing into a stop: the position controller's output, ``torque_limit * clip((|e| - margin) / slope,
+  0, 1)`` with ``e`` the goal error, in the direction of ``e`` (so a goal well beyond the stop gives the
+  full torque limit, 1023 by default). Holding at the goal gives 0. Torque off or torque limit 0: limp,
+  the joint holds still (there is no gravity in this model) and the load is 0.
+* Overload: after ``overload_trip_s`` at maximum load (output saturated at the torque limit while
+  blocked) the overload bit is set in every status; if alarm shutdown bit 5 is set the torque limit
+  (address 34) drops to 0 and the bit stays set until the torque limit is rewritten. Without the
+  shutdown bit the overload bit clears as soon as the servo stops pushing at maximum load.
+* Temperature and voltage are constants from the configuration (no thermal model); their alarm bits
+  follow the limits in the control table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+# --- Protocol 1.0 constants (e-Manual "Communication Protocol 1.0") -----------------------------------
+BROADCAST_ID = 0xFE
+
+PING = 0x01
+READ = 0x02
+WRITE = 0x03
+REG_WRITE = 0x04
+ACTION = 0x05
+RESET = 0x06
+SYNC_WRITE = 0x83
+
+ERR_VOLTAGE = 1 << 0
+ERR_ANGLE_LIMIT = 1 << 1
+ERR_OVERHEATING = 1 << 2
+ERR_RANGE = 1 << 3
+ERR_CHECKSUM = 1 << 4
+ERR_OVERLOAD = 1 << 5
+ERR_INSTRUCTION = 1 << 6
+
+# --- AX-12A control table ------------------------------------------------------------------------------
+TABLE_SIZE = 50
+EEPROM_END = 24  # addresses below this are EEPROM (lockable)
+
+ADDR_MODEL_NUMBER = 0
+ADDR_FIRMWARE = 2
+ADDR_ID = 3
+ADDR_BAUD_RATE = 4
+ADDR_RETURN_DELAY = 5
+ADDR_CW_ANGLE_LIMIT = 6
+ADDR_CCW_ANGLE_LIMIT = 8
+ADDR_TEMPERATURE_LIMIT = 11
+ADDR_MIN_VOLTAGE = 12
+ADDR_MAX_VOLTAGE = 13
+ADDR_MAX_TORQUE = 14
+ADDR_STATUS_RETURN_LEVEL = 16
+ADDR_ALARM_LED = 17
+ADDR_ALARM_SHUTDOWN = 18
+ADDR_TORQUE_ENABLE = 24
+ADDR_LED = 25
+ADDR_CW_MARGIN = 26
+ADDR_CCW_MARGIN = 27
+ADDR_CW_SLOPE = 28
+ADDR_CCW_SLOPE = 29
+ADDR_GOAL_POSITION = 30
+ADDR_MOVING_SPEED = 32
+ADDR_TORQUE_LIMIT = 34
+ADDR_PRESENT_POSITION = 36
+ADDR_PRESENT_SPEED = 38
+ADDR_PRESENT_LOAD = 40
+ADDR_PRESENT_VOLTAGE = 42
+ADDR_PRESENT_TEMPERATURE = 43
+ADDR_REGISTERED = 44
+ADDR_MOVING = 46
+ADDR_LOCK = 47
+ADDR_PUNCH = 48
+
+
+@dataclass(frozen=True)
+class Item:
+    """One control-table item: where it is, how wide, its power-on default and what may be written."""
+
+    name: str
+    address: int
+    size: int
+    default: int
+    writable: bool
+    low: int = 0
+    high: int = 0
+
+
+#: The AX-12A control table (e-Manual). ``low``/``high`` is the accepted write range; joint-mode moving
+#: speed is further limited to 1023 at write time. ID, baud rate, torque limit and goal position defaults
+#: are filled in at power-on.
+ITEMS: tuple[Item, ...] = (
+    Item("model_number", 0, 2, 12, False),
+    Item("firmware_version", 2, 1, 24, False),
+    Item("id", 3, 1, 1, True, 0, 253),
+    Item("baud_rate", 4, 1, 1, True, 0, 254),
+    Item("return_delay_time", 5, 1, 250, True, 0, 254),
+    Item("cw_angle_limit", 6, 2, 0, True, 0, 1023),
+    Item("ccw_angle_limit", 8, 2, 1023, True, 0, 1023),
+    Item("temperature_limit", 11, 1, 70, True, 0, 99),
+    Item("min_voltage_limit", 12, 1, 60, True, 50, 160),
+    Item("max_voltage_limit", 13, 1, 140, True, 50, 160),
+    Item("max_torque", 14, 2, 1023, True, 0, 1023),
+    Item("status_return_level", 16, 1, 2, True, 0, 2),
+    Item("alarm_led", 17, 1, 36, True, 0, 127),
+    Item("alarm_shutdown", 18, 1, 36, True, 0, 127),
+    Item("torque_enable", 24, 1, 0, True, 0, 1),
+    Item("led", 25, 1, 0, True, 0, 1),
+    Item("cw_compliance_margin", 26, 1, 1, True, 0, 255),
+    Item("ccw_compliance_margin", 27, 1, 1, True, 0, 255),
+    Item("cw_compliance_slope", 28, 1, 32, True, 1, 254),
+    Item("ccw_compliance_slope", 29, 1, 32, True, 1, 254),
+    Item("goal_position", 30, 2, 512, True, 0, 1023),
+    Item("moving_speed", 32, 2, 0, True, 0, 2047),
+    Item("torque_limit", 34, 2, 1023, True, 0, 1023),
+    Item("present_position", 36, 2, 512, False),
+    Item("present_speed", 38, 2, 0, False),
+    Item("present_load", 40, 2, 0, False),
+    Item("present_voltage", 42, 1, 120, False),
+    Item("present_temperature", 43, 1, 32, False),
+    Item("registered", 44, 1, 0, False),
+    Item("moving", 46, 1, 0, False),
+    Item("lock", 47, 1, 0, True, 0, 1),
+    Item("punch", 48, 2, 32, True, 0, 1023),
+)
+
+#: address -> item, for every byte an item covers (reserved addresses are absent).
+_ITEM_AT: dict[int, Item] = {a: it for it in ITEMS for a in range(it.address, it.address + it.size)}
+
+# --- units (e-Manual) ------------------------------------------------------------------------------------
+TICKS_PER_DEGREE = 1023.0 / 300.0
+CENTER_TICKS = 512
+RPM_PER_SPEED_UNIT = 0.111  # moving speed / present speed unit
+DIRECTION_BIT = 1 << 10  # present speed / load: set = CW (towards decreasing ticks)
+
+
+def rpm_to_ticks_per_s(rpm: float) -> float:
+    """Convert revolutions per minute into position ticks per second."""
+    return rpm * 360.0 / 60.0 * TICKS_PER_DEGREE
+
+
+def ticks_to_physical_deg(ticks: float, mirrored: bool) -> float:
+    """Physical joint angle in degrees of a servo position: ``(+1 or -1) * (ticks - 512) * 300/1023``."""
+    sign = -1.0 if mirrored else 1.0
+    return sign * (ticks - CENTER_TICKS) / TICKS_PER_DEGREE
+
+
+def physical_deg_to_ticks(deg: float, mirrored: bool) -> float:
+    """Servo position (float ticks) that puts the physical joint at ``deg`` degrees."""
+    sign = -1.0 if mirrored else 1.0
+    return CENTER_TICKS + sign * deg * TICKS_PER_DEGREE
+
+
+def baud_from_register(value: int) -> float:
+    """Bus speed in bit/s selected by the baud rate register (e-Manual: 2 Mbps / (value + 1))."""
+    return 2_000_000.0 / (value + 1)
+
+
+def checksum(body: bytes | bytearray) -> int:
+    """Protocol 1.0 checksum of ID, LEN, INSTR/ERR and parameters: ``~sum & 0xFF``."""
+    return (~sum(body)) & 0xFF
+
+
+def status_packet(servo_id: int, error: int, params: bytes | bytearray = b"") -> bytes:
+    """Build a status packet ``FF FF ID LEN ERR P1..PN CHK``."""
+    body = bytes([servo_id, len(params) + 2, error]) + bytes(params)
+    return b"\xff\xff" + body + bytes([checksum(body)])
+
+
+@dataclass
+class GoalRecord:
+    """Every goal position value that arrived on the wire for one servo (before any clamping).
+
+    Lets tests prove that the driver never sent a goal outside its limits.
+    """
+
+    count: int = 0
+    min: int | None = None
+    max: int | None = None
+    last: int | None = None
+
+    def add(self, value: int) -> None:
+        """Record one received goal position value."""
+        self.count += 1
+        self.min = value if self.min is None else min(self.min, value)
+        self.max = value if self.max is None else max(self.max, value)
+        self.last = value
+
+
+class SimServo:
+    """A simulated AX-12A servo: control table, instruction execution and a motion model.
+
+    Parameters
+    ----------
+    servo_id : int
+        ID at power-on (0..253).
+    joint : str
+        Name of the physical joint the servo turns (ground truth only).
+    mirrored : bool
+        Mounted turning the opposite way: ``physical_angle = -(ticks - 512) * 300 / 1023`` degrees.
+    stops_deg : tuple of float
+        Mechanical stops of the physical joint, degrees ``(low, high)``.
+    initial_deg : float
+        Physical joint angle at power-on, degrees.
+    no_load_speed_rpm : float
+        Speed cap of the motor.
+    time_constant_s : float
+        First-order lag of the position loop.
+    overload_trip_s : float
+        Time at maximum load before the overload alarm trips.
+    temperature_c : int
+        Present temperature (constant).
+    voltage_v : float
+        Present input voltage (constant).
+    free_load_fraction : float
+        Present load at no-load speed in free motion, as a fraction of the maximum torque.
+    baud_register : int
+        Baud rate register at power-on.
+    t0 : float
+        Simulated time of power-on, seconds.
+    """
+
+    #: Longest physics step; the lag is integrated exactly, the speed clip and the stops to this step.
+    MAX_STEP_S = 0.001
+
+    def __init__(
+        self,
+        servo_id: int,
+        *,
+        joint: str = "",
+        mirrored: bool = False,
+        stops_deg: tuple[float, float] = (-150.0, 150.0),
+        initial_deg: float = 0.0,
+        no_load_speed_rpm: float = 59.0,
+        time_constant_s: float = 0.03,
+        overload_trip_s: float = 0.3,
+        temperature_c: int = 32,
+        voltage_v: float = 12.0,
+        free_load_fraction: float = 0.1,
+        baud_register: int = 1,
+        t0: float = 0.0,
+    ) -> None:
+        if not 0 <= servo_id <= 253:
+            raise ValueError(f"servo id must be in 0..253, got {servo_id}")
+        if time_constant_s <= 0 or no_load_speed_rpm <= 0 or overload_trip_s < 0:
+            raise ValueError("time_constant_s and no_load_speed_rpm must be > 0, overload_trip_s >= 0")
+        self.joint = joint
+        self.mirrored = bool(mirrored)
+        self.no_load_speed_rpm = float(no_load_speed_rpm)
+        self.time_constant_s = float(time_constant_s)
+        self.overload_trip_s = float(overload_trip_s)
+        self.free_load_fraction = float(free_load_fraction)
+        self.temperature_c = int(temperature_c)
+        self.voltage_v = float(voltage_v)
+        a, b = (physical_deg_to_ticks(d, self.mirrored) for d in stops_deg)
+        # The potentiometer only covers 0..1023, so a stop beyond it is the end of the pot's range.
+        self.stop_ticks = (max(0.0, min(a, b)), min(1023.0, max(a, b)))
+        pos = physical_deg_to_ticks(initial_deg, self.mirrored)
+        if not self.stop_ticks[0] - 1e-9 <= pos <= self.stop_ticks[1] + 1e-9:
+            raise ValueError(f"servo {servo_id}: initial_deg {initial_deg} lies outside its stops {stops_deg}")
+        self.position = pos  # float ticks (the true shaft angle)
+        self.velocity = 0.0  # ticks/s
+        self.load = 0.0  # signed fraction of max torque, + = CCW
+        self.goals = GoalRecord()
+        self.instruction_counts: dict[int, int] = {}
+        self._t = float(t0)
+        self._stall_s = 0.0
+        self._overload = False
+        self._registered: tuple[int, bytes] | None = None
+        self.table = bytearray(TABLE_SIZE)
+        self._power_on(servo_id, baud_register)
+
+    # --- control table ---------------------------------------------------------------------------------
+    def _power_on(self, servo_id: int, baud_register: int) -> None:
+        """Factory table with the given ID and baud; RAM initialised as a real servo does at power-on."""
+        self.table[:] = bytes(TABLE_SIZE)
+        for it in ITEMS:
+            self._set(it.address, it.size, it.default)
+        self._set(ADDR_ID, 1, servo_id)
+        self._set(ADDR_BAUD_RATE, 1, baud_register)
+        # At power-on the torque limit is copied from max torque and the goal is the present position,
+        # so enabling torque does not make the servo jump.
+        self._set(ADDR_TORQUE_LIMIT, 2, self.get(ADDR_MAX_TORQUE, 2))
+        self._set(ADDR_GOAL_POSITION, 2, self._position_ticks())
+        self._registered = None
+        self._overload = False
+        self._stall_s = 0.0
+        self._refresh_state()
+
+    def _set(self, address: int, size: int, value: int) -> None:
+        self.table[address : address + size] = int(value).to_bytes(size, "little")
+
+    def get(self, address: int, size: int = 1) -> int:
+        """Value of ``size`` little-endian bytes of the control table at ``address``."""
+        return int.from_bytes(self.table[address : address + size], "little")
+
+    @property
+    def id(self) -> int:
+        """Current ID (address 3)."""
+        return self.table[ADDR_ID]
+
+    @property
+    def baud_register(self) -> int:
+        """Current baud rate register (address 4)."""
+        return self.table[ADDR_BAUD_RATE]
+
+    @property
+    def return_delay_s(self) -> float:
+        """Delay before a status packet: address 5 times 2 microseconds."""
+        return self.table[ADDR_RETURN_DELAY] * 2e-6
+
+    @property
+    def status_return_level(self) -> int:
+        """Address 16: 0 = answer PING only, 1 = PING and READ, 2 = all instructions."""
+        return self.table[ADDR_STATUS_RETURN_LEVEL]
+
+    @property
+    def wheel_mode(self) -> bool:
+        """Both angle limits 0 select endless turn (wheel mode)."""
+        return self.get(ADDR_CW_ANGLE_LIMIT, 2) == 0 and self.get(ADDR_CCW_ANGLE_LIMIT, 2) == 0
+
+    @property
+    def overload(self) -> bool:
+        """True while the overload alarm is active."""
+        return self._overload
+
+    def physical_angle_rad(self) -> float:
+        """Ground-truth physical joint angle in radians."""
+        return math.radians(ticks_to_physical_deg(self.position, self.mirrored))
+
+    def _position_ticks(self) -> int:
+        return int(min(1023, max(0, round(self.position))))
+
+    def alarm_bits(self) -> int:
+        """Persistent condition bits that every status packet carries."""
+        bits = 0
+        volts10 = round(self.voltage_v * 10)
+        if not self.table[ADDR_MIN_VOLTAGE] <= volts10 <= self.table[ADDR_MAX_VOLTAGE]:
+            bits |= ERR_VOLTAGE
+        if self.temperature_c > self.table[ADDR_TEMPERATURE_LIMIT]:
+            bits |= ERR_OVERHEATING
+        if self._overload:
+            bits |= ERR_OVERLOAD
+        return bits
+
+    def _refresh_state(self) -> None:
+        """Copy the physical state into the read-only RAM items."""
+        self._set(ADDR_PRESENT_POSITION, 2, self._position_ticks())
+        rpm = abs(self.velocity) / rpm_to_ticks_per_s(1.0)
+        speed = min(1023, round(rpm / RPM_PER_SPEED_UNIT))
+        if self.velocity < 0 and speed:
+            speed |= DIRECTION_BIT
+        self._set(ADDR_PRESENT_SPEED, 2, speed)
+        load = min(1023, round(abs(self.load) * 1023))
+        if self.load < 0 and load:
+            load |= DIRECTION_BIT
+        self._set(ADDR_PRESENT_LOAD, 2, load)
+        self._set(ADDR_PRESENT_VOLTAGE, 1, min(255, max(0, round(self.voltage_v * 10))))
+        self._set(ADDR_PRESENT_TEMPERATURE, 1, min(255, max(0, self.temperature_c)))
+        self._set(ADDR_REGISTERED, 1, 1 if self._registered is not None else 0)
+        self._set(ADDR_MOVING, 1, 1 if self._is_moving() else 0)
+
+    def _is_moving(self) -> bool:
+        if abs(self.velocity) > 1.0:  # more than ~1 tick/s
+            return True
+        if self._limp() or self.wheel_mode:
+            return False
+        err = self.get(ADDR_GOAL_POSITION, 2) - self.position
+        margin = self.table[ADDR_CCW_MARGIN] if err > 0 else self.table[ADDR_CW_MARGIN]
+        blocked = (err > 0 and self.position >= self.stop_ticks[1]) or (err < 0 and self.position <= self.stop_ticks[0])
+        return abs(err) > max(margin, 0.5) and not blocked
+
+    # --- physics ----------------------------------------------------------------------------------------
+    def _limp(self) -> bool:
+        return self.table[ADDR_TORQUE_ENABLE] == 0 or self.get(ADDR_TORQUE_LIMIT, 2) == 0
+
+    def _max_speed(self) -> float:
+        """Speed cap in ticks/s from the moving speed register and the no-load speed."""
+        cap = rpm_to_ticks_per_s(self.no_load_speed_rpm)
+        units = self.get(ADDR_MOVING_SPEED, 2) & 0x3FF
+        if units == 0:
+            return cap
+        return min(cap, rpm_to_ticks_per_s(units * RPM_PER_SPEED_UNIT))
+
+    def advance(self, t: float) -> None:
+        """Advance the motion model to simulated time ``t`` (seconds); earlier times are ignored."""
+        dt_total = t - self._t
+        if dt_total <= 0:
+            return
+        self._t = t
+        while dt_total > 1e-12:
+            dt = min(self.MAX_STEP_S, dt_total)
+            dt_total -= dt
+            if self._step(dt):
+                # Settled: nothing changes until a new instruction arrives.
+                break
+        self._refresh_state()
+
+    def _step(self, dt: float) -> bool:
+        """One physics step; returns True when the servo is at rest and will stay so."""
+        lo, hi = self.stop_ticks
+        if self._limp():
+            self.velocity = 0.0
+            self.load = 0.0
+            self._stall_s = 0.0
+            if self._overload and self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD == 0:
+                self._overload = False
+            return True
+        torque_limit = self.get(ADDR_TORQUE_LIMIT, 2) / 1023.0
+        vmax = self._max_speed()
+        goal = float(self.get(ADDR_GOAL_POSITION, 2))
+        p0 = self.position
+        if self.wheel_mode:
+            raw = self.get(ADDR_MOVING_SPEED, 2)
+            v_cmd = min(vmax, rpm_to_ticks_per_s((raw & 0x3FF) * RPM_PER_SPEED_UNIT))
+            v_cmd = -v_cmd if raw & DIRECTION_BIT else v_cmd
+            p1 = p0 + v_cmd * dt
+            push = 1.0 if v_cmd > 0 else -1.0 if v_cmd < 0 else 0.0
+            push_mag = torque_limit if v_cmd else 0.0
+        else:
+            err = goal - p0
+            if abs(err) / self.time_constant_s <= vmax:
+                # Inside the linear region the lag is integrated exactly.
+                p1 = goal - err * math.exp(-dt / self.time_constant_s)
+            else:
+                p1 = p0 + math.copysign(vmax * dt, err)
+                # Do not overshoot into the linear region's far side within one step.
+                if (goal - p1) * err < 0:
+                    p1 = goal
+            push = 1.0 if err > 0 else -1.0 if err < 0 else 0.0
+            margin = self.table[ADDR_CCW_MARGIN] if err > 0 else self.table[ADDR_CW_MARGIN]
+            slope = max(1, self.table[ADDR_CCW_SLOPE] if err > 0 else self.table[ADDR_CW_SLOPE])
+            push_mag = torque_limit * min(1.0, max(0.0, (abs(err) - margin) / slope))
+        blocked = False
+        if p1 >= hi:
+            p1, blocked = hi, push > 0
+        elif p1 <= lo:
+            p1, blocked = lo, push < 0
+        self.velocity = (p1 - p0) / dt
+        self.position = p1
+        v_free = rpm_to_ticks_per_s(self.no_load_speed_rpm)
+        if blocked:
+            self.load = push * push_mag
+        else:
+            self.load = self.free_load_fraction * self.velocity / v_free
+        saturated = blocked and push_mag >= torque_limit - 1e-9 and torque_limit > 0
+        if saturated:
+            self._stall_s += dt
+            if self._stall_s >= self.overload_trip_s - 1e-12:
+                self._overload = True
+                if self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD:
+                    self._set(ADDR_TORQUE_LIMIT, 2, 0)
+                    self.velocity = 0.0
+                    self.load = 0.0
+        else:
+            self._stall_s = 0.0
+            if self._overload and self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD == 0:
+                self._overload = False
+        if self.wheel_mode:
+            return False
+        at_rest = abs(goal - self.position) < 1e-3 and not blocked
+        if at_rest:
+            self.position = goal
+            self.velocity = 0.0
+            self.load = 0.0
+        return at_rest
+
+    # --- instructions -----------------------------------------------------------------------------------
+    def _validate_write(self, address: int, data: bytes) -> tuple[int, bytearray | None]:
+        """Dry-run a write: returns (error bits, new table) or (ERR_RANGE, None) if it must be rejected."""
+        if not data or address + len(data) > TABLE_SIZE:
+            return ERR_RANGE, None
+        new = bytearray(self.table)
+        touched: set[Item] = set()
+        for i, byte in enumerate(data):
+            it = _ITEM_AT.get(address + i)
+            if it is None or not it.writable:
+                return ERR_RANGE, None
+            if self.table[ADDR_LOCK] and it.address < EEPROM_END:
+                return ERR_RANGE, None  # EEPROM locked until power-off
+            new[address + i] = byte
+            touched.add(it)
+        for it in touched:
+            value = int.from_bytes(new[it.address : it.address + it.size], "little")
+            if not it.low <= value <= it.high:
+                return ERR_RANGE, None
+        if self.table[ADDR_LOCK] and new[ADDR_LOCK] == 0:
+            return ERR_RANGE, None  # once locked, only a power cycle unlocks
+        cw = int.from_bytes(new[ADDR_CW_ANGLE_LIMIT : ADDR_CW_ANGLE_LIMIT + 2], "little")
+        ccw = int.from_bytes(new[ADDR_CCW_ANGLE_LIMIT : ADDR_CCW_ANGLE_LIMIT + 2], "little")
+        if cw > ccw:
+            return ERR_RANGE, None
+        wheel = cw == 0 and ccw == 0
+        speed = int.from_bytes(new[ADDR_MOVING_SPEED : ADDR_MOVING_SPEED + 2], "little")
+        if not wheel and speed > 1023:
+            return ERR_RANGE, None
+        error = 0
+        if not wheel and any(it.address == ADDR_GOAL_POSITION for it in touched):
+            goal = int.from_bytes(new[ADDR_GOAL_POSITION : ADDR_GOAL_POSITION + 2], "little")
+            if not cw <= goal <= ccw:
+                # Out-of-limit goals are flagged and clamped into the limits (e-Manual, angle limit error).
+                error |= ERR_ANGLE_LIMIT
+                new[ADDR_GOAL_POSITION : ADDR_GOAL_POSITION + 2] = min(ccw, max(cw, goal)).to_bytes(2, "little")
+        return error, new
+
+    def _record_goal(self, address: int, data: bytes) -> None:
+        if address <= ADDR_GOAL_POSITION + 1 and address + len(data) > ADDR_GOAL_POSITION:
+            new = bytearray(self.table[ADDR_GOAL_POSITION : ADDR_GOAL_POSITION + 2])
+            for i, byte in enumerate(data):
+                if ADDR_GOAL_POSITION <= address + i <= ADDR_GOAL_POSITION + 1:
+                    new[address + i - ADDR_GOAL_POSITION] = byte
+            self.goals.add(int.from_bytes(new, "little"))
+
+    def _commit(self, address: int, data: bytes, new: bytearray) -> None:
+        """Install a validated table produced by :meth:`_validate_write`."""
+        self.table[:] = new
+        if address <= ADDR_TORQUE_LIMIT + 1 and address + len(data) > ADDR_TORQUE_LIMIT:
+            # Rewriting the torque limit is how the host recovers from an overload shutdown.
+            self._overload = False
+            self._stall_s = 0.0
+        self._refresh_state()
+
+    def _write(self, address: int, data: bytes) -> int:
+        """Execute a write; returns the instruction's error bits."""
+        self._record_goal(address, data)
+        error, new = self._validate_write(address, data)
+        if new is not None:
+            self._commit(address, data, new)
+        return error
+
+    def execute(self, instruction: int, params: bytes, *, broadcast: bool, checksum_ok: bool = True) -> bytes | None:
+        """Execute one instruction packet addressed to this servo (or broadcast).
+
+        Parameters
+        ----------
+        instruction : int
+            Instruction byte.
+        params : bytes
+            Parameter bytes.
+        broadcast : bool
+            The packet was sent to 0xFE: execute, never answer.
+        checksum_ok : bool
+            False when the packet's checksum failed: nothing is executed, a checksum error is returned.
+
+        Returns
+        -------
+        bytes or None
+            The status packet, or None when the servo must stay silent (broadcast or status return level).
+        """
+        self.instruction_counts[instruction] = self.instruction_counts.get(instruction, 0) + 1
+        reply_id = self.id  # a RESET still answers under the ID it was addressed with
+        error = 0
+        reply_params = b""
+        if not checksum_ok:
+            error = ERR_CHECKSUM
+        elif instruction == PING:
+            pass
+        elif instruction == READ:
+            if len(params) != 2:
+                error = ERR_INSTRUCTION
+            else:
+                address, length = params
+                if address + length > TABLE_SIZE:
+                    error = ERR_RANGE
+                else:
+                    reply_params = bytes(self.table[address : address + length])
+        elif instruction == WRITE:
+            error = ERR_INSTRUCTION if len(params) < 2 else self._write(params[0], bytes(params[1:]))
+        elif instruction == REG_WRITE:
+            if len(params) < 2:
+                error = ERR_INSTRUCTION
+            else:
+                address, data = params[0], bytes(params[1:])
+                self._record_goal(address, data)
+                error, new = self._validate_write(address, data)
+                if new is not None:  # only a write that would succeed is registered
+                    self._registered = (address, data)
+                    self._refresh_state()
+        elif instruction == ACTION:
+            if self._registered is None:
+                error = ERR_INSTRUCTION
+            else:
+                address, data = self._registered
+                self._registered = None
+                # The goal was already recorded when it arrived with REG_WRITE; the table may have changed
+                # since, so the write is validated again.
+                error, new = self._validate_write(address, data)
+                if new is not None:
+                    self._commit(address, data, new)
+                self._refresh_state()
+        elif instruction == RESET:
+            # Factory defaults: the ID becomes 1 and the baud rate 1 Mbps, as the e-Manual warns.
+            self._power_on(1, 1)
+        elif instruction == SYNC_WRITE:
+            if not broadcast:
+                error = ERR_INSTRUCTION
+            else:
+                self._sync_write(params)
+        else:
+            error = ERR_INSTRUCTION
+        if broadcast:
+            return None
+        level = self.status_return_level
+        if instruction == PING or (instruction == READ and level >= 1) or level >= 2:
+            return status_packet(reply_id, error | self.alarm_bits(), reply_params)
+        return None
+
+    def _sync_write(self, params: bytes) -> None:
+        """Pick this servo's block out of a SYNC_WRITE (addr, L, then (id, L bytes) per servo)."""
+        if len(params) < 2:
+            return
+        address, length = params[0], params[1]
+        blocks = params[2:]
+        if length == 0 or len(blocks) % (length + 1):
+            return  # malformed: a real servo cannot find its block either
+        for i in range(0, len(blocks), length + 1):
+            if blocks[i] == self.id:
+                self._write(address, bytes(blocks[i + 1 : i + 1 + length]))
+                return
+
+    def __repr__(self) -> str:
+        return f"SimServo(id={self.id}, joint={self.joint!r}, position={self.position:.1f})"
