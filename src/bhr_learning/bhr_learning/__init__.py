@@ -1,1 +1,4 @@
-"""Motor babbling and self-exploration, the experience recorder, datasets from bags, and the learners (k-means/silhouette, SOM, LVQ, PONNET)."""
+"""Motor babbling and self-exploration, the experience recorder, datasets from bags, and the learners.
+
+The learners are k-means with the silhouette, SOM, LVQ and PONNET.
+"""
