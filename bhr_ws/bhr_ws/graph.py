@@ -1,0 +1,369 @@
+"""Start and stop a graph of BHR node processes on loopback DDS, and talk to it from Python.
+
+There is no ``ros2 launch`` in a PyPI-only ROS 2 install, so the demo and the integration tests start
+node executables as subprocesses through this module. Every graph gets its own ``ROS_DOMAIN_ID``
+(leased through a lock file, so parallel runs on one machine never see each other), keeps DDS
+discovery on localhost and writes ROS logs into its own folder. A :class:`Probe` is an rclpy node
+inside the calling process that joins the same domain to publish, subscribe and call services with
+deadlines (never a fixed sleep waiting for discovery).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DomainLease", "GraphError", "NodeGraph", "NodeProcess", "Probe", "ros_environment"]
+
+# ROS_DOMAIN_ID on Linux must stay within 0..101 (higher ids collide with ephemeral ports);
+# 0 is everybody's default, so leases start at 1.
+DOMAIN_IDS = range(1, 102)
+_LOCK_DIR = Path(tempfile.gettempdir()) / "bhr-ros-domains"
+
+
+class GraphError(RuntimeError):
+    """A node process failed to start, died early, or a wait ran past its deadline."""
+
+
+class DomainLease:
+    """An exclusive ROS domain id for this process, held through an flock'ed file.
+
+    The lock is released when :meth:`release` is called or the process dies, so a crashed run never
+    leaks its domain.
+    """
+
+    def __init__(self, preferred: int | None = None) -> None:
+        _LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        start = preferred if preferred is not None else (os.getpid() * 7) % len(DOMAIN_IDS)
+        ids = list(DOMAIN_IDS)
+        order = ids[start % len(ids) :] + ids[: start % len(ids)]
+        for domain_id in order:
+            handle = open(_LOCK_DIR / f"{domain_id}.lock", "w")  # noqa: SIM115 - held for the lease's life
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.close()
+                continue
+            self.domain_id = domain_id
+            self._handle = handle
+            return
+        raise GraphError(f"all ROS domain ids {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} are leased")
+
+    def release(self) -> None:
+        """Give the domain id back."""
+        if self._handle is not None:
+            fcntl.flock(self._handle, fcntl.LOCK_UN)
+            self._handle.close()
+            self._handle = None
+
+
+def ros_environment(domain_id: int, log_dir: Path, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment for a node process: isolated domain, loopback discovery, own log folder."""
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_LOG_DIR"] = str(log_dir)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
+    # Keep an old-style setting from overriding the discovery range.
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def find_executable(name: str) -> str:
+    """Path of a node executable: the running interpreter's environment first, then PATH."""
+    local = Path(sys.executable).parent / name
+    if local.is_file() and os.access(local, os.X_OK):
+        return str(local)
+    found = shutil.which(name)
+    if found is None:
+        raise GraphError(f"executable {name!r} not found next to {sys.executable} or on PATH; run `make setup`")
+    return found
+
+
+@dataclass
+class NodeProcess:
+    """One running node executable with its output captured to files."""
+
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen
+    stdout_path: Path
+    stderr_path: Path
+    returncode: int | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def stdout(self) -> str:
+        return self.stdout_path.read_text(errors="replace") if self.stdout_path.exists() else ""
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
+
+    def wait_for_output(self, text: str, timeout: float, stream: str = "stdout") -> str:
+        """Wait until ``text`` appears in the process output; returns the whole output."""
+        reader = self.stdout if stream == "stdout" else self.stderr
+        deadline = time.monotonic() + timeout
+        while True:
+            out = reader()
+            if text in out:
+                return out
+            if not self.alive():
+                raise GraphError(f"{self.name} exited with {self.popen.returncode} before printing {text!r}")
+            if time.monotonic() > deadline:
+                raise GraphError(f"{self.name} did not print {text!r} within {timeout} s")
+            time.sleep(0.02)
+
+    def stop(self, timeout: float = 10.0, sig: int = signal.SIGINT) -> int:
+        """Send ``sig`` (SIGINT by default), wait, then SIGKILL; returns the exit code."""
+        if self.popen.poll() is None:
+            try:
+                self.popen.send_signal(sig)
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout=5)
+        self.returncode = self.popen.returncode
+        return self.returncode
+
+
+@dataclass
+class NodeGraph:
+    """A set of node processes sharing one leased ROS domain on loopback.
+
+    Use as a context manager; on exit every child is stopped by PID (SIGINT, then SIGKILL).
+    """
+
+    work_dir: Path
+    domain_id: int | None = None
+    children: list[NodeProcess] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.work_dir = Path(self.work_dir)
+        self.work_dir.mkdir(parents=True, exist_ok=True)
+        self._lease = DomainLease() if self.domain_id is None else None
+        if self._lease is not None:
+            self.domain_id = self._lease.domain_id
+        self.log_dir = self.work_dir / "ros_log"
+        self.log_dir.mkdir(exist_ok=True)
+        self.env = ros_environment(int(self.domain_id), self.log_dir)
+        self._probe: Probe | None = None
+
+    def __enter__(self) -> NodeGraph:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(
+        self,
+        executable: str,
+        params: dict[str, Any] | None = None,
+        args: Iterable[str] = (),
+        name: str | None = None,
+        ros_args: Iterable[str] = (),
+    ) -> NodeProcess:
+        """Start a node executable.
+
+        Parameters
+        ----------
+        executable : str
+            Console script name, e.g. ``"dynamixel_driver"``.
+        params : dict, optional
+            ROS parameters passed as ``-p name:=value`` (lists as YAML flow sequences).
+        args : iterable of str
+            Plain arguments before ``--ros-args``.
+        name : str, optional
+            Label for logs (defaults to the executable; made unique).
+        ros_args : iterable of str
+            Extra arguments after ``--ros-args`` (remaps, ``--params-file``, ...).
+        """
+        label = name or executable
+        existing = {c.name for c in self.children}
+        suffix = 1
+        while label in existing:
+            suffix += 1
+            label = f"{name or executable}_{suffix}"
+        argv = [find_executable(executable), *args, "--ros-args", *ros_args]
+        for key, value in (params or {}).items():
+            argv += ["-p", f"{key}:={_param_literal(value)}"]
+        stdout_path = self.work_dir / f"{label}.stdout.log"
+        stderr_path = self.work_dir / f"{label}.stderr.log"
+        with open(stdout_path, "wb") as out, open(stderr_path, "wb") as err:
+            popen = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL, env=self.env)
+        child = NodeProcess(label, argv, popen, stdout_path, stderr_path)
+        self.children.append(child)
+        return child
+
+    @property
+    def probe(self) -> Probe:
+        """An rclpy node in this process, in the graph's domain (created on first use)."""
+        if self._probe is None:
+            self._probe = Probe(int(self.domain_id))
+        return self._probe
+
+    def check_alive(self) -> None:
+        """Raise :class:`GraphError` with its stderr if any child has died."""
+        for child in self.children:
+            if child.returncode is None and not child.alive():
+                tail = child.stderr()[-3000:]
+                raise GraphError(f"{child.name} exited with {child.popen.returncode}:\n{tail}")
+
+    def close(self) -> None:
+        """Stop every child (last started first), close the probe, release the domain."""
+        for child in reversed(self.children):
+            child.stop()
+        if self._probe is not None:
+            self._probe.close()
+            self._probe = None
+        if self._lease is not None:
+            self._lease.release()
+            self._lease = None
+
+
+def _param_literal(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_param_literal(v) for v in value) + "]"
+    if isinstance(value, str):
+        # Quote strings that YAML would otherwise read as numbers or booleans.
+        return f"'{value}'" if value == "" or _yaml_is_not_string(value) else value
+    return repr(value)
+
+
+def _yaml_is_not_string(text: str) -> bool:
+    import yaml
+
+    try:
+        return not isinstance(yaml.safe_load(text), str)
+    except yaml.YAMLError:
+        return False
+
+
+class MessageCollector:
+    """Messages received on one subscription, with deadline-bounded waits."""
+
+    def __init__(self) -> None:
+        self.messages: list[Any] = []
+        self.receive_times: list[float] = []
+        self._cond = threading.Condition()
+
+    def __call__(self, msg: Any) -> None:
+        with self._cond:
+            self.messages.append(msg)
+            self.receive_times.append(time.monotonic())
+            self._cond.notify_all()
+
+    def wait(self, count: int = 1, timeout: float = 10.0, predicate: Callable[[Any], bool] | None = None) -> list[Any]:
+        """Wait until ``count`` messages (matching ``predicate``, if given) have arrived."""
+
+        def matching() -> list[Any]:
+            return [m for m in self.messages if predicate is None or predicate(m)]
+
+        with self._cond:
+            if not self._cond.wait_for(lambda: len(matching()) >= count, timeout=timeout):
+                got = len(matching())
+                raise GraphError(f"got {got} of {count} expected messages within {timeout} s")
+            return matching()
+
+    def clear(self) -> None:
+        with self._cond:
+            self.messages.clear()
+            self.receive_times.clear()
+
+
+class Probe:
+    """An rclpy node in the calling process, joined to a graph's domain, spun in a thread."""
+
+    def __init__(self, domain_id: int, name: str = "bhr_probe") -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=f"{name}-spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException):
+            self._executor.spin()
+
+    def subscribe(self, topic: str, msg_type: type, qos: Any = 10) -> MessageCollector:
+        """Subscribe and collect every message on ``topic``."""
+        collector = MessageCollector()
+        self.node.create_subscription(msg_type, topic, collector, qos)
+        return collector
+
+    def wait_for_message(
+        self,
+        topic: str,
+        msg_type: type,
+        timeout: float = 15.0,
+        predicate: Callable[[Any], bool] | None = None,
+    ) -> Any:
+        """The first message on ``topic`` (matching ``predicate``) within ``timeout`` seconds."""
+        collector = self.subscribe(topic, msg_type)
+        try:
+            return collector.wait(1, timeout, predicate)[0]
+        except GraphError as exc:
+            raise GraphError(f"no message on {topic}: {exc}") from None
+
+    def publisher(
+        self, topic: str, msg_type: type, qos: Any = 10, wait_subscribers: int = 1, timeout: float = 15.0
+    ) -> Any:
+        """A publisher, returned once ``wait_subscribers`` subscriptions have matched it."""
+        pub = self.node.create_publisher(msg_type, topic, qos)
+        deadline = time.monotonic() + timeout
+        while pub.get_subscription_count() < wait_subscribers:
+            if time.monotonic() > deadline:
+                raise GraphError(f"no subscriber matched {topic} within {timeout} s")
+            time.sleep(0.02)
+        return pub
+
+    def call(self, srv_type: type, name: str, request: Any, timeout: float = 15.0) -> Any:
+        """Call a service and wait for the response (from the test thread, not a callback)."""
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise GraphError(f"service {name} not available within {timeout} s")
+            future = client.call_async(request)
+            done = threading.Event()
+            future.add_done_callback(lambda _f: done.set())
+            if not done.wait(timeout):
+                raise GraphError(f"service {name} did not answer within {timeout} s")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        """Stop spinning and shut the context down."""
+        self._executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self._thread.join(timeout=5)
