@@ -21,6 +21,8 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -83,14 +85,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     received = states.messages
     elapsed = states.receive_times[-1] - states.receive_times[0] if len(received) > 1 else 0.0
     rate = (len(received) - 1) / elapsed if elapsed > 0 else 0.0
-    errors = _tracking_errors(sent, received, states.receive_times, names, lag_s=0.15)
+    # The servos follow with a lag (speed limit + first-order response): report the error at the lag
+    # that fits best, and the lag itself.
+    lag, errors = min(
+        (
+            (lag, _tracking_errors(sent, received, states.receive_times, names, lag))
+            for lag in np.arange(0.0, 0.4, 0.01)
+        ),
+        key=lambda item: np.median(item[1]) if item[1] else np.inf,
+    )
     summary = {
         "robot": args.robot,
         "seed": args.seed,
         "duration_s": duration,
         "joint_states_received": len(received),
         "joint_states_rate_hz": round(rate, 1),
-        "median_tracking_error_rad": round(float(sorted(errors)[len(errors) // 2]), 4) if errors else None,
+        "tracking_lag_s": round(float(lag), 2),
+        "median_tracking_error_rad": round(float(np.median(errors)), 4) if errors else None,
         "wall_time_s": round(time.monotonic() - started, 1),
         "stages_available": [],
         "note": "stages 1-3 (babbling, exploration, imitation) join this pipeline as they are built",
@@ -98,7 +109,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     (run / "bringup.json").write_text(json.dumps(summary, indent=2) + "\n")
     _say(
         f"joint_states at {summary['joint_states_rate_hz']} Hz; median tracking error "
-        f"{summary['median_tracking_error_rad']} rad (command vs joint_states, 150 ms lag allowed)"
+        f"{summary['median_tracking_error_rad']} rad at a lag of {summary['tracking_lag_s']} s"
     )
     _say("learning stages 1-3 are not part of this version yet; only the robot bring-up ran")
     _say(f"done in {summary['wall_time_s']} s; summary in {run / 'bringup.json'}")

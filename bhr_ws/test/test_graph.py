@@ -1,0 +1,97 @@
+"""The node-graph harness itself: domain leases, environment, process stop, message waits."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import pytest
+
+from bhr_ws.graph import DomainLease, GraphError, MessageCollector, NodeGraph, _param_literal, ros_environment
+
+
+def test_leases_are_exclusive_and_in_the_linux_range():
+    leases = [DomainLease() for _ in range(5)]
+    try:
+        ids = [lease.domain_id for lease in leases]
+        assert len(set(ids)) == 5
+        assert all(1 <= i <= 101 for i in ids)
+    finally:
+        for lease in leases:
+            lease.release()
+
+
+def test_released_lease_can_be_taken_again():
+    first = DomainLease(preferred=40)
+    taken = first.domain_id
+    first.release()
+    again = DomainLease(preferred=taken - 1)
+    try:
+        assert again.domain_id == taken
+    finally:
+        again.release()
+
+
+def test_environment_keeps_dds_on_loopback(tmp_path):
+    env = ros_environment(17, tmp_path, base={"ROS_LOCALHOST_ONLY": "0", "PATH": "/bin"})
+    assert env["ROS_DOMAIN_ID"] == "17"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["ROS_LOG_DIR"] == str(tmp_path)
+    assert "ROS_LOCALHOST_ONLY" not in env
+
+
+def test_parameter_literals():
+    assert _param_literal(True) == "true"
+    assert _param_literal(0.5) == "0.5"
+    assert _param_literal([1, 2]) == "[1, 2]"
+    assert _param_literal("") == "''"
+    assert _param_literal("123") == "'123'"  # stays a string, not an integer
+    assert _param_literal("/dev/ttyUSB0") == "/dev/ttyUSB0"
+
+
+def test_a_child_that_ignores_sigint_is_killed(tmp_path, monkeypatch):
+    graph = NodeGraph(tmp_path)
+    try:
+        script = tmp_path / "stubborn"
+        script.write_text(
+            f"#!{sys.executable}\nimport signal, sys, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "print('ready', flush=True)\ntime.sleep(60)\n"
+        )
+        script.chmod(0o755)
+        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
+        child = graph.start("stubborn")
+        child.wait_for_output("ready", timeout=10)
+        started = time.monotonic()
+        code = child.stop(timeout=0.5)
+        assert code == -signal.SIGKILL
+        assert time.monotonic() - started < 5
+    finally:
+        graph.close()
+
+
+def test_check_alive_reports_a_dead_childs_stderr(tmp_path, monkeypatch):
+    graph = NodeGraph(tmp_path)
+    try:
+        script = tmp_path / "crashes"
+        script.write_text(f"#!{sys.executable}\nimport sys\nprint('servo on fire', file=sys.stderr)\nsys.exit(3)\n")
+        script.chmod(0o755)
+        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
+        child = graph.start("crashes")
+        child.popen.wait(timeout=10)
+        with pytest.raises(GraphError, match="servo on fire"):
+            graph.check_alive()
+    finally:
+        graph.close()
+
+
+def test_collector_waits_with_a_deadline():
+    collector = MessageCollector()
+    threading.Timer(0.05, collector, args=("a",)).start()
+    assert collector.wait(1, timeout=5) == ["a"]
+    started = time.monotonic()
+    with pytest.raises(GraphError, match="got 1 of 2"):
+        collector.wait(2, timeout=0.2)
+    assert time.monotonic() - started < 2
+    assert collector.wait(1, timeout=0.1, predicate=lambda m: m == "a") == ["a"]
