@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from bhr_driver import ax12
@@ -485,7 +484,7 @@ class DynamixelDriver(Node):
         self._sim_clock = None
         url = port
         if port == "sim":
-            url = self._start_simulation(sim_config, rtf)
+            url = self._start_simulation(sim_config, rtf, publish_clock)
         transport = SerialTransport(url, baud=baud, adapter_latency_s=latency, reply_margin_s=margin)
         try:
             transport.open()
@@ -519,17 +518,11 @@ class DynamixelDriver(Node):
             self._on_diagnostics,
             clock=Clock(clock_type=ClockType.STEADY_TIME),
         )
-        if self._sim_clock is not None and publish_clock:
-            self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10)
-            self.create_timer(
-                0.01,
-                self._on_clock,
-                clock=Clock(clock_type=ClockType.STEADY_TIME),
-            )
 
-    def _start_simulation(self, sim_config: str, rtf: float) -> str:
+    def _start_simulation(self, sim_config: str, rtf: float, publish_clock: bool) -> str:
         from bhr_driver import sim
         from bhr_driver.sim.chain import SimChain, SimClock, load_sim_config
+        from bhr_driver.sim.ros_outputs import SimOutputs
 
         try:
             config = load_sim_config(sim_config or None)
@@ -539,13 +532,9 @@ class DynamixelDriver(Node):
         self.sim_chain = SimChain(config, clock=self._sim_clock)
         name = f"dynamixel_driver-{os.getpid()}"
         sim.register_chain(name, self.sim_chain)
+        # The chain lives in this process, so this process publishes its clock and ground truth.
+        self.sim_outputs = SimOutputs(self, self.sim_chain, self._sim_clock, publish_clock, 100.0)
         return f"bhrsim://{name}"
-
-    def _on_clock(self) -> None:
-        msg = ClockMsg()
-        ns = self._sim_clock.now_ns()
-        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
-        self._clock_pub.publish(msg)
 
     def _on_command(self, msg: JointState) -> None:
         rejection, clamped = self.chain.command(list(msg.name), list(msg.position), list(msg.velocity))

@@ -10,22 +10,18 @@ clock (for ``use_sim_time`` consumers; this node runs on wall time itself) and t
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import tempfile
 from pathlib import Path
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from bhr_driver.node_utils import StartupError, descriptor, run_node
 from bhr_driver.sim.chain import FaultConfig, SimChain, SimClock, SimConfigError, default_config_dir
 from bhr_driver.sim.ports import PtyServer, TcpServer
-from bhr_driver.sim.servo import TICKS_PER_DEGREE
+from bhr_driver.sim.ros_outputs import SimOutputs
 
 TRANSPORTS = ("pty", "tcp")
 
@@ -127,15 +123,8 @@ class Ax12SimNode(Node):
         # Harnesses read this one line to find the port.
         print(f"ax12_sim: serving {len(self.chain)} AX-12A servos on {client_path}", flush=True)
 
-        self._joint_names = [s.joint for s in self.chain.servos]
-        self._clock_pub = None
-        if p["publish_clock"]:
-            # Reliable with depth 1 serves both reliable and best-effort /clock subscribers.
-            qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-            self._clock_pub = self.create_publisher(Clock, "/clock", qos)
-        self._truth_pub = self.create_publisher(JointState, "sim/joint_states", 10)
+        self.outputs = SimOutputs(self, self.chain, self.sim_clock, p["publish_clock"], p["clock_rate_hz"])
         self.create_service(Trigger, "~/vanish", self._on_vanish)
-        self.create_timer(1.0 / p["clock_rate_hz"], self._on_timer)
 
     def _declare_parameters(self) -> dict:
         values = {}
@@ -164,22 +153,6 @@ class Ax12SimNode(Node):
         if param.type_ != param.Type.INTEGER_ARRAY or not all(0 <= i <= 253 for i in param.value):
             raise ValueError(f"parameter 'silent_ids' must be a list of servo ids 0..253, got {param.value!r}")
         return list(param.value)
-
-    def _on_timer(self) -> None:
-        now_ns = self.sim_clock.now_ns()
-        stamp_sec, stamp_nsec = divmod(now_ns, 1_000_000_000)
-        if self._clock_pub is not None:
-            msg = Clock()
-            msg.clock.sec, msg.clock.nanosec = stamp_sec, stamp_nsec
-            self._clock_pub.publish(msg)
-        truth = JointState()
-        truth.header.stamp.sec, truth.header.stamp.nanosec = stamp_sec, stamp_nsec
-        positions = self.chain.physical_joint_positions()
-        truth.name = list(self._joint_names)
-        truth.position = [positions[j] for j in self._joint_names]
-        rad_per_tick = math.radians(1.0 / TICKS_PER_DEGREE)
-        truth.velocity = [(-1.0 if s.mirrored else 1.0) * s.velocity * rad_per_tick for s in self.chain.servos]
-        self._truth_pub.publish(truth)
 
     def _on_vanish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.chain.vanish(self.vanish_duration_s)
