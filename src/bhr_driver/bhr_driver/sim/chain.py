@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import yaml
 
+from bhr_driver.robot_model import find_config
 from bhr_driver.sim.servo import BROADCAST_ID, SimServo, baud_from_register, checksum
 
 #: A real AX-12A drops a partial packet when no byte follows for about this long.
@@ -63,23 +64,12 @@ class SimConfig:
 
 
 def default_config_dir() -> Path:
-    """Folder holding the packaged YAML configuration.
+    """Folder holding the packaged YAML configuration (the one :func:`~bhr_driver.robot_model.find_config` finds).
 
     Resolution order: ``$BHR_CONFIG_DIR``; the ament share folder ``bhr_driver/config`` when the package
     is installed in an ament prefix; the repository's ``config/`` folder.
     """
-    env = os.environ.get("BHR_CONFIG_DIR")
-    if env:
-        return Path(env)
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        share = Path(get_package_share_directory("bhr_driver")) / "config"
-        if (share / "sim_robot.yaml").is_file():
-            return share
-    except (ImportError, LookupError, OSError, ValueError):
-        pass  # not installed in an ament prefix: fall back to the source tree
-    return Path(__file__).resolve().parents[4] / "config"
+    return find_config("sim_robot.yaml").parent
 
 
 def _number(value: Any, key: str, *, positive: bool = False, minimum: float | None = None) -> float:
