@@ -10,8 +10,11 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bhr_driver</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- From PyPI (no rosdep key), pinned in bhr_ws/requirements.txt: dtaidistance (exact DTW in C). -->
 
   <test_depend>python3-pytest</test_depend>
+  <!-- From PyPI, pinned in bhr_ws/requirements.txt: bvhio (the independent BVH implementation in the tests). -->
 
   <export>
     <build_type>ament_python</build_type>

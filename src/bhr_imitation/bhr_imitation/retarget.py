@@ -1,0 +1,429 @@
+"""Retargeting: the human's hand trajectories mapped into the robot's camera view (stage 3).
+
+The study fits a 2-D affine map (6 parameters, least squares) from the human's 8 limit points to the
+robot's 8 limit points found in stage 2, and maps the whole trajectory with it. Here:
+
+- **Limit points** (:func:`limit_points`): per hand, the samples where it is leftmost, rightmost, top
+  and bottom in the 2-D view, in the order of :data:`LIMIT_POINT_NAMES` (right hand first, as in the
+  PONNET features). "Top" is the highest point in the scene: the largest y when y points up (the
+  human's view, ``y_up=True``), the smallest y in image pixels (the robot's camera, ``y_up=False``).
+  Each row keeps all the sample's columns (x, y, size). The human's points should come from all the
+  demonstrations together, as the robot's come from its whole explored workspace: a single lift has
+  one still hand whose four extremes coincide.
+- **Position**: :func:`fit_affine_2d` over the 8 (x, y) pairs; the RMS residual (robot pixels) says how
+  well one affine map explains the correspondence.
+- **Size**: :func:`fit_linear_1d`, ``s_robot = gain * s_human + offset``, over the 8 sizes.
+- **Workspace** (:class:`HandWorkspace`): targets are clamped per hand to the bounding box or the convex
+  hull of the robot's points (x, y) and to the robot's size range, and the clamped samples are counted,
+  so the robot is never asked to reach where it never went.
+- **Smoothing** (:func:`smooth`): moving average or Savitzky-Golay, applied to the human trajectory
+  before mapping (an average of points inside a convex workspace stays inside it).
+
+:func:`plan_imitation` chains these with a pluggable inverse model (PONNET's inverse direction in the
+imitator node): targets per control period in, joint angles out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from bhr_imitation.hands import HandTrajectories
+
+LIMIT_POINT_NAMES = tuple(
+    f"{hand}_{extreme}" for hand in ("right", "left") for extreme in ("leftmost", "rightmost", "top", "bottom")
+)
+WORKSPACE_KINDS = ("box", "hull")
+SMOOTHING_METHODS = ("none", "moving_average", "savgol")
+
+
+class RetargetError(ValueError):
+    """The points given cannot define the map (degenerate, too few, mismatched shapes)."""
+
+
+def _array(values: np.ndarray, name: str, columns: int | None = None) -> np.ndarray:
+    out = np.asarray(values, dtype=np.float64)
+    if out.ndim != 2 or (columns is not None and out.shape[1] < columns) or out.shape[0] == 0:
+        want = f"(N, {columns})" if columns else "(N, D)"
+        raise RetargetError(f"{name} must be a non-empty array of shape {want}, got {out.shape}")
+    if not np.isfinite(out).all():
+        raise RetargetError(f"{name} contains non-finite values")
+    return out
+
+
+def limit_points(right: np.ndarray, left: np.ndarray, *, y_up: bool = True) -> np.ndarray:
+    """The 8 extreme samples of the two hands' trajectories, rows in :data:`LIMIT_POINT_NAMES` order.
+
+    Parameters
+    ----------
+    right, left
+        Samples of each hand, shape (T, D) with D >= 2 (columns x, y, then e.g. size).
+    y_up
+        True when y grows upward (the human's view), False for image pixels (y grows downward).
+
+    Returns
+    -------
+    ndarray, shape (8, D)
+    """
+    rows = []
+    for name, samples in (("right", right), ("left", left)):
+        samples = _array(samples, f"{name} hand samples", 2)
+        top = np.argmax(samples[:, 1]) if y_up else np.argmin(samples[:, 1])
+        bottom = np.argmin(samples[:, 1]) if y_up else np.argmax(samples[:, 1])
+        rows += [samples[np.argmin(samples[:, 0])], samples[np.argmax(samples[:, 0])], samples[top], samples[bottom]]
+    if rows[0].shape != rows[4].shape:
+        raise RetargetError(f"the hands have different columns: {rows[0].shape[0]} and {rows[4].shape[0]}")
+    return np.stack(rows)
+
+
+def fit_affine_2d(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares 2-D affine map (6 parameters) taking ``source`` points onto ``target`` points.
+
+    Returns
+    -------
+    affine : ndarray, shape (2, 3)
+        ``target ~= affine[:, :2] @ source + affine[:, 2]``.
+    rms : float
+        Root mean square distance between the mapped source points and the targets (target units).
+
+    Raises
+    ------
+    RetargetError
+        Fewer than 3 points, or source points on one line (or all equal): the map is not determined.
+    """
+    src = _array(source, "source points", 2)[:, :2]
+    dst = _array(target, "target points", 2)[:, :2]
+    if src.shape[0] != dst.shape[0]:
+        raise RetargetError(f"source has {src.shape[0]} points but target has {dst.shape[0]}")
+    if src.shape[0] < 3:
+        raise RetargetError(f"an affine map needs at least 3 point pairs, got {src.shape[0]}")
+    spread = np.linalg.svd(src - src.mean(axis=0), compute_uv=False)
+    if spread[-1] <= 1e-9 * max(spread[0], 1e-300):
+        raise RetargetError(
+            "the source points are degenerate (all on one line or all equal): "
+            "a 2-D affine map needs points spanning both directions"
+        )
+    design = np.column_stack([src, np.ones(len(src))])
+    solution, *_ = np.linalg.lstsq(design, dst, rcond=None)
+    affine = solution.T
+    rms = float(np.sqrt(np.mean(np.sum((design @ solution - dst) ** 2, axis=1))))
+    return affine, rms
+
+
+def apply_affine_2d(affine: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map (N, 2) points with a (2, 3) affine."""
+    affine = np.asarray(affine, dtype=np.float64)
+    if affine.shape != (2, 3):
+        raise ValueError(f"affine must have shape (2, 3), got {affine.shape}")
+    points = np.asarray(points, dtype=np.float64)
+    return points[:, :2] @ affine[:, :2].T + affine[:, 2]
+
+
+def fit_linear_1d(source: np.ndarray, target: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares ``target ~= gain * source + offset``; returns (gain, offset, rms residual).
+
+    Raises
+    ------
+    RetargetError
+        Fewer than 2 values, or all source values equal.
+    """
+    src = np.asarray(source, dtype=np.float64).ravel()
+    dst = np.asarray(target, dtype=np.float64).ravel()
+    if src.shape != dst.shape:
+        raise RetargetError(f"source has {src.size} values but target has {dst.size}")
+    if src.size < 2 or not (np.isfinite(src).all() and np.isfinite(dst).all()):
+        raise RetargetError("a 1-D linear map needs at least 2 finite value pairs")
+    if np.ptp(src) <= 1e-12 * max(np.abs(src).max(), 1e-300):
+        raise RetargetError("the source values are all equal: a 1-D linear map is not determined")
+    gain, offset = np.polyfit(src, dst, 1)
+    rms = float(np.sqrt(np.mean((gain * src + offset - dst) ** 2)))
+    return float(gain), float(offset), rms
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Vertices of the 2-D convex hull, counter-clockwise, shape (V, 2) (Andrew's monotone chain)."""
+    pts = np.unique(_array(points, "hull points", 2)[:, :2], axis=0)  # sorted by x, then y
+    if len(pts) < 3:
+        raise RetargetError(f"a convex hull needs 3 distinct points, got {len(pts)}")
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    def chain(sequence: np.ndarray) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        for p in sequence:
+            while len(out) >= 2 and cross(out[-2], out[-1], p) <= 0:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = chain(pts), chain(pts[::-1])
+    hull = np.array(lower[:-1] + upper[:-1])
+    if len(hull) < 3:
+        raise RetargetError("the hull points are all on one line: the workspace has no area")
+    return hull
+
+
+@dataclass(frozen=True)
+class HandWorkspace:
+    """Where one of the robot's hands can be: an (x, y) region and a size range.
+
+    Attributes
+    ----------
+    kind
+        ``"box"`` (axis-aligned bounds) or ``"hull"`` (convex polygon :attr:`hull`).
+    lower, upper
+        Bounds of x, y, size, shape (3,).
+    hull
+        Counter-clockwise vertices (V, 2) for ``kind == "hull"``, else None.
+    """
+
+    kind: str
+    lower: np.ndarray
+    upper: np.ndarray
+    hull: np.ndarray | None = None
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, kind: str = "box", margin: float = 0.0) -> HandWorkspace:
+        """The workspace of a cloud of (x, y, size) samples, grown by ``margin`` (x, y units) on every side."""
+        if kind not in WORKSPACE_KINDS:
+            raise ValueError(f"unknown workspace kind {kind!r}; expected one of {', '.join(WORKSPACE_KINDS)}")
+        pts = _array(points, "workspace points", 3)[:, :3]
+        lower, upper = pts.min(axis=0), pts.max(axis=0)
+        lower[:2] -= margin
+        upper[:2] += margin
+        hull = None
+        if kind == "hull":
+            hull = convex_hull(pts[:, :2])
+            if margin:
+                centre = hull.mean(axis=0)
+                radius = np.linalg.norm(hull - centre, axis=1, keepdims=True)
+                hull = centre + (hull - centre) * (1 + margin / np.maximum(radius, 1e-12))
+        return cls(kind, lower, upper, hull)
+
+    def clamp(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Samples (T, 3) moved into the workspace; returns (clamped, mask of the samples that moved)."""
+        samples = _array(samples, "samples", 3)
+        out = samples.copy()
+        out[:, 2] = np.clip(out[:, 2], self.lower[2], self.upper[2])
+        if self.kind == "box":
+            out[:, :2] = np.clip(out[:, :2], self.lower[:2], self.upper[:2])
+        else:
+            out[:, :2] = _clamp_to_polygon(out[:, :2], self.hull)
+        # Points on the boundary come out of the affine map a rounding error outside: not a real clamp.
+        tolerance = 1e-9 * max(1.0, float(np.max(self.upper - self.lower)))
+        return out, np.any(np.abs(out - samples) > tolerance, axis=1)
+
+
+def _clamp_to_polygon(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """Points outside a convex CCW polygon moved to the nearest point of its boundary."""
+    start, end = hull, np.roll(hull, -1, axis=0)
+    edge = end - start  # (V, 2)
+    rel = points[:, None, :] - start[None]  # (T, V, 2)
+    inside = np.all(edge[None, :, 0] * rel[..., 1] - edge[None, :, 1] * rel[..., 0] >= 0, axis=1)
+    t = np.clip(np.einsum("tvi,vi->tv", rel, edge) / np.einsum("vi,vi->v", edge, edge), 0.0, 1.0)
+    nearest = start[None] + t[..., None] * edge[None]  # (T, V, 2)
+    best = np.argmin(np.sum((nearest - points[:, None]) ** 2, axis=2), axis=1)
+    projected = nearest[np.arange(len(points)), best]
+    return np.where(inside[:, None], points, projected)
+
+
+def smooth(samples: np.ndarray, method: str = "moving_average", window: int = 5, polyorder: int = 2) -> np.ndarray:
+    """Smooth each column of a (T, D) trajectory.
+
+    ``"moving_average"``: centred mean over ``window`` samples, edges padded with the end values (so a
+    constant stays constant). ``"savgol"``: Savitzky-Golay of ``polyorder`` (scipy). ``"none"``: a copy.
+    A window longer than the trajectory is shortened to the longest odd length that fits.
+    """
+    if method not in SMOOTHING_METHODS:
+        raise ValueError(f"unknown smoothing {method!r}; expected one of {', '.join(SMOOTHING_METHODS)}")
+    data = np.asarray(samples, dtype=np.float64)
+    if data.ndim != 2:
+        raise ValueError(f"samples must be (T, D), got {data.shape}")
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"window must be a positive odd number of samples, got {window}")
+    window = min(window, data.shape[0] if data.shape[0] % 2 else data.shape[0] - 1)
+    if method == "none" or window <= 1:
+        return data.copy()
+    if method == "savgol":
+        from scipy.signal import savgol_filter
+
+        if polyorder >= window:
+            return data.copy()
+        return savgol_filter(data, window, polyorder, axis=0, mode="interp")
+    half = window // 2
+    padded = np.pad(data, ((half, half), (0, 0)), mode="edge")
+    cumulative = np.cumsum(np.vstack([np.zeros((1, data.shape[1])), padded]), axis=0)
+    return (cumulative[window:] - cumulative[:-window]) / window
+
+
+@dataclass(frozen=True)
+class RetargetResult:
+    """Targets in the robot's view and what clamping did to them.
+
+    Attributes
+    ----------
+    targets
+        (T, 6) PONNET features ``[x_r, y_r, s_r, x_l, y_l, s_l]`` in robot pixels / robot size units.
+    clamped_right, clamped_left
+        Boolean masks (T,) of the samples clamped into each hand's workspace.
+    """
+
+    targets: np.ndarray
+    clamped_right: np.ndarray
+    clamped_left: np.ndarray
+
+    @property
+    def clamped_counts(self) -> dict[str, int]:
+        return {"right": int(self.clamped_right.sum()), "left": int(self.clamped_left.sum())}
+
+
+@dataclass(frozen=True)
+class Retargeting:
+    """The fitted human-to-robot map; see :func:`fit_retargeting`.
+
+    Attributes
+    ----------
+    affine
+        (2, 3) map of (x, y) from the human's view to robot pixels.
+    size_gain, size_offset
+        ``s_robot = size_gain * s_human + size_offset``.
+    residual_px
+        RMS distance (robot pixels) between the mapped human limit points and the robot's.
+    size_residual
+        RMS residual of the size map (robot size units).
+    right_workspace, left_workspace
+        Where each robot hand can go.
+    """
+
+    affine: np.ndarray
+    size_gain: float
+    size_offset: float
+    residual_px: float
+    size_residual: float
+    right_workspace: HandWorkspace
+    left_workspace: HandWorkspace
+
+    def map_hand(self, samples: np.ndarray) -> np.ndarray:
+        """(T, 3) human x, y, size -> robot x, y, size (not clamped)."""
+        samples = _array(samples, "hand samples", 3)
+        size = self.size_gain * samples[:, 2] + self.size_offset
+        return np.column_stack([apply_affine_2d(self.affine, samples[:, :2]), size])
+
+    def apply(
+        self, features: np.ndarray, *, smoothing: str = "moving_average", window: int = 5, polyorder: int = 2
+    ) -> RetargetResult:
+        """Smooth (human units), map, and clamp a (T, 6) feature trajectory; see :class:`RetargetResult`."""
+        features = _array(features, "features", 6)
+        if features.shape[1] != 6:
+            raise RetargetError(f"features must be (T, 6) [x_r, y_r, s_r, x_l, y_l, s_l], got {features.shape}")
+        smoothed = smooth(features, smoothing, window, polyorder)
+        right, clamped_right = self.right_workspace.clamp(self.map_hand(smoothed[:, :3]))
+        left, clamped_left = self.left_workspace.clamp(self.map_hand(smoothed[:, 3:]))
+        return RetargetResult(np.hstack([right, left]), clamped_right, clamped_left)
+
+
+def fit_retargeting(
+    human_points: np.ndarray,
+    robot_points: np.ndarray,
+    *,
+    workspace: str = "box",
+    workspace_samples: tuple[np.ndarray, np.ndarray] | None = None,
+    margin: float = 0.0,
+) -> Retargeting:
+    """Fit the human-to-robot map from the two sets of 8 limit points.
+
+    Parameters
+    ----------
+    human_points, robot_points
+        (8, 3) rows x, y, size in :data:`LIMIT_POINT_NAMES` order (see :func:`limit_points`).
+    workspace
+        ``"box"`` or ``"hull"``.
+    workspace_samples
+        Optional (right, left) clouds of robot samples (T, 3) defining the workspaces; by default each
+        hand's 4 limit points do.
+    margin
+        Grows each workspace by this many pixels.
+    """
+    human = _array(human_points, "human limit points", 3)
+    robot = _array(robot_points, "robot limit points", 3)
+    if human.shape[0] != 8 or robot.shape[0] != 8:
+        raise RetargetError(f"expected 8 limit points on each side, got {human.shape[0]} and {robot.shape[0]}")
+    affine, residual = fit_affine_2d(human[:, :2], robot[:, :2])
+    gain, offset, size_residual = fit_linear_1d(human[:, 2], robot[:, 2])
+    clouds = workspace_samples if workspace_samples is not None else (robot[:4], robot[4:])
+    return Retargeting(
+        affine=affine,
+        size_gain=gain,
+        size_offset=offset,
+        residual_px=residual,
+        size_residual=size_residual,
+        right_workspace=HandWorkspace.from_points(clouds[0], workspace, margin),
+        left_workspace=HandWorkspace.from_points(clouds[1], workspace, margin),
+    )
+
+
+class InverseModel(Protocol):
+    """Marker features -> joint angles (PONNET's inverse direction, or any stand-in for tests)."""
+
+    @property
+    def joint_names(self) -> Sequence[str]: ...
+
+    def joint_angles(self, targets: np.ndarray) -> np.ndarray:
+        """(N, 6) features ``[x_r, y_r, s_r, x_l, y_l, s_l]`` -> (N, len(joint_names)) angles in rad."""
+        ...
+
+
+@dataclass(frozen=True)
+class ImitationPlan:
+    """What the robot will do, one row per control period.
+
+    Attributes
+    ----------
+    times
+        (T,) seconds from the start.
+    targets
+        (T, 6) retargeted features the robot should see.
+    joint_angles
+        (T, J) joint commands in rad, columns in :attr:`joint_names` order.
+    joint_names
+        Names of the commanded joints.
+    clamped
+        Clamped sample counts per hand.
+    """
+
+    times: np.ndarray
+    targets: np.ndarray
+    joint_angles: np.ndarray
+    joint_names: tuple[str, ...]
+    clamped: dict[str, int]
+
+    def command(self, step: int) -> dict[str, float]:
+        """The joint command of control period ``step`` as {joint name: angle}."""
+        return dict(zip(self.joint_names, (float(a) for a in self.joint_angles[step]), strict=True))
+
+
+def plan_imitation(
+    hands: HandTrajectories,
+    retargeting: Retargeting,
+    model: InverseModel,
+    *,
+    smoothing: str = "moving_average",
+    window: int = 5,
+    polyorder: int = 2,
+) -> ImitationPlan:
+    """Human hand trajectories -> robot targets -> joint angles, per control period."""
+    result = retargeting.apply(hands.features(), smoothing=smoothing, window=window, polyorder=polyorder)
+    names = tuple(model.joint_names)
+    angles = np.asarray(model.joint_angles(result.targets), dtype=np.float64)
+    if angles.shape != (len(result.targets), len(names)):
+        raise ValueError(
+            f"the inverse model returned shape {angles.shape}; expected ({len(result.targets)}, {len(names)}) "
+            f"for joints {', '.join(names)}"
+        )
+    if not np.isfinite(angles).all():
+        raise ValueError("the inverse model returned non-finite joint angles")
+    return ImitationPlan(hands.times.copy(), result.targets, angles, names, result.clamped_counts)
