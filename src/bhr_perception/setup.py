@@ -18,6 +18,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         # Executables are added here as the package's nodes land (see DESIGN.md section 3).
-        "console_scripts": [],
+        "console_scripts": [
+            "camera = bhr_perception.camera_node:main",
+            "egomotion = bhr_perception.egomotion_node:main",
+            "marker_tracker = bhr_perception.marker_tracker_node:main",
+        ],
     },
 )

@@ -1,0 +1,206 @@
+"""The ``egomotion`` node: the head camera's fixation point for stage 1, on ``egomotion/fixation``.
+
+Subscribes ``camera/image_raw`` (RELIABLE, depth 5, as the camera publishes it) and publishes one
+geometry_msgs/PointStamped per image: x, y = the fixation point in pixels relative to where it started
+(x right, y down), z = 0, with the image's own header (same stamp, so consumers pair it with the joint
+states of the capture time). A skipped frame (no texture, too few inliers, a degenerate fit) still
+publishes, with the fixation where it was; skips are counted, logged at most every
+``skip_log_period_s`` and reported on ``diagnostics``. ``~/reset`` (std_srvs/Trigger) re-centres the
+fixation at (0, 0). The science is in :mod:`bhr_perception.egomotion`; this module converts messages and
+parameters at the edges.
+"""
+
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+from std_srvs.srv import Trigger
+
+from bhr_driver.node_utils import StartupError, descriptor, run_node
+from bhr_perception.egomotion import ESTIMATORS, EgomotionTracker
+from bhr_perception.image_conv import ImageConversionError, image_to_gray
+
+# The camera publishes RELIABLE with depth 5: a reliable subscriber of the same depth loses no frame to
+# the transport (a lost frame doubles the next frame's motion) and never queues more than 5.
+IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+class EgomotionNode(Node):
+    """ROS edge of :class:`~bhr_perception.egomotion.EgomotionTracker`."""
+
+    def __init__(self) -> None:
+        super().__init__("egomotion")
+        p = self.declare_parameter
+        estimator = p(
+            "estimator",
+            "ransac",
+            descriptor(
+                "Global motion fit: ransac (robust affine, default), lmeds, lstsq (the study's pseudo-inverse "
+                "affine, no outlier rejection) or homography (pure head rotation)"
+            ),
+        ).value
+        if estimator not in ESTIMATORS:
+            raise StartupError(f"parameter estimator: {estimator!r} is not one of {', '.join(ESTIMATORS)}")
+        settings = {
+            "max_corners": p(
+                "max_corners", 200, descriptor("Most features tracked at once", int_range=(4, 10000))
+            ).value,
+            "quality_level": p(
+                "quality_level",
+                0.01,
+                descriptor("Shi-Tomasi quality relative to the best corner", float_range=(1e-6, 1.0)),
+            ).value,
+            "min_distance": p(
+                "min_distance", 8.0, descriptor("Minimum feature spacing (px)", float_range=(0.0, 1000.0))
+            ).value,
+            "block_size": p("block_size", 7, descriptor("Shi-Tomasi neighbourhood (px)", int_range=(3, 99))).value,
+            "win_size": p(
+                "win_size", 21, descriptor("Lucas-Kanade window side per pyramid level (px)", int_range=(5, 201))
+            ).value,
+            "max_level": p(
+                "max_level", 3, descriptor("Lucas-Kanade pyramid levels above the full image", int_range=(0, 8))
+            ).value,
+            "fb_threshold_px": p(
+                "fb_threshold_px",
+                1.0,
+                descriptor("Largest forward-backward round-trip error of a track (px)", float_range=(0.0, 100.0)),
+            ).value,
+            "min_features": p(
+                "min_features",
+                100,
+                descriptor("Re-detect features when fewer survive (<= max_corners)", int_range=(0, 10000)),
+            ).value,
+            "min_inliers": p(
+                "min_inliers",
+                20,
+                descriptor("A frame whose fit has fewer inliers is skipped (<= max_corners)", int_range=(4, 10000)),
+            ).value,
+            "ransac_threshold_px": p(
+                "ransac_threshold_px",
+                3.0,
+                descriptor("RANSAC reprojection threshold (ransac, homography; px)", float_range=(0.001, 100.0)),
+            ).value,
+            "refine_threshold_px": p(
+                "refine_threshold_px",
+                0.5,
+                descriptor(
+                    "ransac/homography: refit the tracks within this distance of the model (px); 0 = off",
+                    float_range=(0.0, 100.0),
+                ),
+            ).value,
+            "max_consecutive_skips": p(
+                "max_consecutive_skips",
+                5,
+                descriptor(
+                    "Skipped frames in a row before tracking restarts from the current frame",
+                    int_range=(0, 1_000_000),
+                ),
+            ).value,
+            "grid_cols": p("grid_cols", 4, descriptor("Feature detection grid: columns", int_range=(1, 64))).value,
+            "grid_rows": p("grid_rows", 3, descriptor("Feature detection grid: rows", int_range=(1, 64))).value,
+        }
+        self._skip_log_period = p(
+            "skip_log_period_s",
+            5.0,
+            descriptor("Skipped frames are logged at most this often (s)", float_range=(0.1, 3600.0)),
+        ).value
+        diag_period = p(
+            "diagnostics_period_s",
+            1.0,
+            descriptor("Period of the diagnostics message (s)", float_range=(0.1, 60.0)),
+        ).value
+        try:
+            self.tracker = EgomotionTracker(estimator, **settings)
+        except ValueError as exc:
+            raise StartupError(f"invalid egomotion parameters: {exc}") from exc
+
+        self._fixation_pub = self.create_publisher(PointStamped, "egomotion/fixation", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.create_subscription(Image, "camera/image_raw", self._on_image, IMAGE_QOS)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(diag_period, self._on_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._bad_images = 0
+        self._busy_s = 0.0
+        self._last_inliers = 0
+        self.get_logger().info(f"egomotion with the {estimator} estimator on camera/image_raw")
+
+    def _on_image(self, msg: Image) -> None:
+        start = time.perf_counter()
+        try:
+            gray = image_to_gray(msg)
+        except ImageConversionError as exc:
+            self._bad_images += 1
+            self.get_logger().error(f"camera/image_raw: {exc}; frame ignored", throttle_duration_sec=5.0)
+            return
+        try:
+            step = self.tracker.update(gray)
+        except ValueError as exc:
+            # The frame size changed (a camera restarted at another resolution): start again from here.
+            self.get_logger().error(f"{exc}; tracking restarts, fixation re-centred")
+            self.tracker.reset()
+            step = self.tracker.update(gray)
+        self._last_inliers = step.inliers
+        if step.skipped:
+            self.get_logger().warning(
+                f"frame skipped ({step.reason}); {self.tracker.counters.skipped} of "
+                f"{self.tracker.counters.frames} so far; the fixation stays put",
+                throttle_duration_sec=self._skip_log_period,
+            )
+        out = PointStamped()
+        out.header = msg.header
+        out.point.x, out.point.y = self.tracker.fixation
+        self._fixation_pub.publish(out)
+        self._busy_s += time.perf_counter() - start
+
+    def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        x, y = self.tracker.fixation
+        self.tracker.recentre()
+        response.success = True
+        response.message = f"fixation re-centred at (0, 0) (was ({x:.2f}, {y:.2f}))"
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_diagnostics(self) -> None:
+        counters = self.tracker.counters
+        status = DiagnosticStatus(name=f"{self.get_name()}: tracker", hardware_id="camera/image_raw")
+        if counters.frames == 0:
+            status.level, status.message = DiagnosticStatus.STALE, "no image yet"
+        elif counters.skipped > 0.1 * counters.frames:
+            status.level, status.message = DiagnosticStatus.WARN, f"{counters.skipped} of {counters.frames} skipped"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, f"{counters.frames} frames"
+        values = {
+            "estimator": self.tracker.estimator,
+            "frames": counters.frames,
+            "applied": counters.applied,
+            "skipped": counters.skipped,
+            "redetections": counters.redetections,
+            "bad_images": self._bad_images,
+            "last_inliers": self._last_inliers,
+            "mean_ms_per_frame": round(1000.0 * self._busy_s / max(counters.frames, 1), 2),
+            "fixation_x": round(self.tracker.fixation[0], 3),
+            "fixation_y": round(self.tracker.fixation[1], 3),
+        }
+        values.update({f"skipped: {reason}": n for reason, n in counters.skip_reasons.items()})
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status.append(status)
+        self._diag_pub.publish(array)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the egomotion node until SIGINT/SIGTERM."""
+    # Single-threaded (docs/design.md): one frame's work takes a few ms, so the reset service and
+    # the parameter services still get most of every frame period.
+    run_node(EgomotionNode, args=args)
+
+
+if __name__ == "__main__":
+    main()
