@@ -10,8 +10,19 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bhr_driver</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- Recorder, bag replay and datasets (bags.py, recorder_node.py, player.py, datasets.py). -->
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <!-- Not rosdep keys (pip, pinned in bhr_ws/requirements.txt): rosbags (rosbag2 reading, CDR, the
+       ROS 2 Jazzy type store; it brings backports.zstd and lz4 for compressed MCAP chunks); the
+       mcap package is used by the tests only, as an independent reader. No rosbag2_py is needed. -->
 
   <test_depend>python3-pytest</test_depend>
+  <!-- test only, pip: mcap (independent MCAP reader with CRC checks) -->
 
   <export>
     <build_type>ament_python</build_type>
