@@ -18,6 +18,11 @@ pytestmark = pytest.mark.integration
 NODES = [
     ("dynamixel_driver", "dynamixel_driver", {"port": "sim"}),
     ("ax12_sim", "ax12_sim", {}),
+    ("camera", "camera", {}),
+    ("egomotion", "egomotion", {}),
+    ("marker_tracker", "marker_tracker", {}),
+    # An explicit topic list: recording everything would leave a bag in the working directory.
+    ("recorder", "recorder", {"topics": ["bhr_param_check_unused"]}),
 ]
 # Parameters every rclpy node declares for itself.
 BUILTIN = {"use_sim_time", "start_type_description_service"}

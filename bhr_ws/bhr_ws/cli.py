@@ -9,6 +9,10 @@ Subcommands:
 ``bhr ping``
     Scans a servo bus (real or simulated) and prints every servo that answers, ROS-free: the first
     thing to run when a real robot is plugged in.
+``bhr bag info|play|recover``
+    Inspects, replays and repairs the rosbag2 MCAP bags the recorder writes (bhr_learning.bag_cli).
+``bhr dtw FILE...``
+    Prints the DTW matrix between the hand trajectories of BVH files (bhr_imitation.cli).
 """
 
 from __future__ import annotations
@@ -22,6 +26,9 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+
+from bhr_imitation.cli import add_dtw_parser
+from bhr_learning.bag_cli import add_bag_parser
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -208,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     ping.add_argument("--last", type=int, default=253, help="last id to try")
     ping.add_argument("--latency", type=float, default=0.005, help="adapter latency allowance, s")
     ping.set_defaults(func=cmd_ping)
+
+    add_bag_parser(sub)
+    add_dtw_parser(sub)
     return parser
 
 

@@ -41,6 +41,10 @@ def test_packaged_config_loads() -> None:
 
 def test_config_dir_from_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv("BHR_CONFIG_DIR", str(tmp_path))
+    # A folder that does not hold the file does not shadow the packaged one ...
+    assert default_config_dir() != tmp_path
+    # ... one that does, wins.
+    (tmp_path / "sim_robot.yaml").write_text("sim: {}\n")
     assert default_config_dir() == tmp_path
     monkeypatch.delenv("BHR_CONFIG_DIR")
     assert (default_config_dir() / "sim_robot.yaml").is_file()
