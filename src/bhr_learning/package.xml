@@ -9,6 +9,13 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bhr_driver</exec_depend>
+  <!-- The babbling simulation and PONNET's simulated exploration render with bhr_perception. -->
+  <exec_depend>bhr_perception</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-sklearn</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <!-- Recorder, bag replay and datasets (bags.py, recorder_node.py, player.py, datasets.py). -->
   <exec_depend>python3-yaml</exec_depend>
@@ -19,7 +26,9 @@
   <exec_depend>visualization_msgs</exec_depend>
   <!-- Not rosdep keys (pip, pinned in bhr_ws/requirements.txt): rosbags (rosbag2 reading, CDR, the
        ROS 2 Jazzy type store; it brings backports.zstd and lz4 for compressed MCAP chunks); the
-       mcap package is used by the tests only, as an independent reader. No rosbag2_py is needed. -->
+       mcap package is used by the tests only, as an independent reader. No rosbag2_py is needed.
+       torch==2.13.0 (PONNET; the CPU wheel), safetensors (PONNET weights without pickle), MiniSom
+       (the SOM reference in tests and the benchmark). -->
 
   <test_depend>python3-pytest</test_depend>
   <!-- test only, pip: mcap (independent MCAP reader with CRC checks) -->
