@@ -23,6 +23,10 @@ NODES = [
     ("marker_tracker", "marker_tracker", {}),
     # An explicit topic list: recording everything would leave a bag in the working directory.
     ("recorder", "recorder", {"topics": ["bhr_param_check_unused"]}),
+    ("babbler", "babbler", {}),
+    ("learner", "learner", {}),
+    # Without a driver the explorer gives up after start_timeout_s: give it longer than the check takes.
+    ("explorer", "explorer", {"start_timeout_s": 300.0}),
 ]
 # Parameters every rclpy node declares for itself.
 BUILTIN = {"use_sim_time", "start_type_description_service"}

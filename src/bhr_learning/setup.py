@@ -20,6 +20,9 @@ setup(
         # Executables are added here as the package's nodes land (see DESIGN.md section 3).
         "console_scripts": [
             "recorder = bhr_learning.recorder_node:main",
+            "babbler = bhr_learning.babbler_node:main",
+            "learner = bhr_learning.learner_node:main",
+            "explorer = bhr_learning.explorer_node:main",
         ],
     },
 )

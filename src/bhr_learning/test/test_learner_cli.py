@@ -1,0 +1,235 @@
+"""The learner's command line and the babbler's plan, ROS-free: hand-checkable pieces, then stage 1 end to end.
+
+Stage 1 data come from :func:`bhr_learning.babbling.simulate_babbling` (the simulated chain and crawl camera,
+offline), written into a real rosbag2 bag the way the recorder writes a live session: ``joint_states`` and
+``egomotion/fixation`` with header stamps, ``babble/trial`` markers at the trial starts and -1 at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.typesys import Stores, get_typestore
+
+from bhr_learning import babbling
+from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, plan_babbling, ramp
+from bhr_learning.bags import BagWriter, topic_spec
+from bhr_learning.learner_node import DATA_FILE, SCHEMA_FILE, Progress, cli
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+T = TS.types
+SEC = 1_000_000_000
+PERIOD_NS = 125_000_000
+
+
+# -- the babbler's plan -----------------------------------------------------------------------------
+def test_ramp_by_hand():
+    steps = ramp(np.array([0.0, 1.0]), np.array([0.25, 1.0]), 0.1)
+    np.testing.assert_allclose(steps, [[0.25 / 3, 1.0], [0.5 / 3, 1.0], [0.25, 1.0]])
+    assert ramp(np.zeros(2), np.zeros(2), 0.1).shape == (0, 2)
+    assert len(ramp(np.zeros(1), np.array([0.2]), 0.1)) == 2  # exactly two steps, not three
+    with pytest.raises(ValueError, match="max_step"):
+        ramp(np.zeros(1), np.ones(1), 0.0)
+
+
+def test_plan_stays_inside_limits_and_speed_and_returns_to_rest():
+    names = ["a", "b", "c"]
+    limits = np.array([[-1.0, 1.0], [-0.5, 0.5], [-1.5, 1.5]])
+    initial = np.array([0.0, 0.45, 1.6])  # b near its limit, c a hair outside (clipped, never a jump)
+    max_speed = 0.5 * AX12_NO_LOAD_SPEED_RAD_S
+    plan = plan_babbling(
+        names,
+        initial,
+        limits,
+        design="study",
+        amplitude=0.3,
+        trials=4,
+        steps=30,
+        period_s=0.125,
+        seed=3,
+        max_speed_rad_s=max_speed,
+    )
+    assert plan.trials == 4
+    assert np.all(plan.positions >= limits[:, 0]) and np.all(plan.positions <= limits[:, 1])
+    assert plan.max_step() <= max_speed * 0.125 + 1e-9
+    np.testing.assert_allclose(plan.initial, [0.0, 0.45, 1.5])
+    np.testing.assert_allclose(plan.positions[-1], plan.initial, atol=1e-12)
+    # Every trial keeps exactly its planned steps, in order.
+    trial_rows = plan.trial[plan.trial != END_OF_BABBLING]
+    assert trial_rows.tolist() == np.repeat(np.arange(4), 30).tolist()
+    # velocity = step / period: the servo reaches each reference one period after the previous one.
+    k = 5
+    np.testing.assert_allclose(plan.velocity(k), np.abs(plan.positions[k] - plan.positions[k - 1]) / 0.125)
+    # Same seed, same plan.
+    again = plan_babbling(
+        names,
+        initial,
+        limits,
+        design="study",
+        amplitude=0.3,
+        trials=4,
+        steps=30,
+        period_s=0.125,
+        seed=3,
+        max_speed_rad_s=max_speed,
+    )
+    np.testing.assert_array_equal(plan.positions, again.positions)
+
+
+def test_progress_lines_are_throttled_but_phases_and_the_end_always_pass():
+    lines: list[str] = []
+    progress = Progress(lines.append, period_s=3600.0)
+    progress.line("phase one")
+    progress(1, 10)  # throttled: within the period of the last line
+    progress(5, 10)
+    progress(10, 10)  # the end always passes
+    progress(7, 0.5, 0.25)  # a PONNET epoch: throttled
+    progress("a message")
+    assert lines == ["phase one", "learning: 10/10 (100 %)", "a message"]
+    assert progress.latest == "a message"
+    progress(8, 0.5, 0.25)
+    assert progress.latest == "epoch 8, 0.5, 0.25"
+
+
+# -- stage 1 from a bag -----------------------------------------------------------------------------
+def _header(t_ns: int):
+    sec, nsec = divmod(t_ns, SEC)
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="")
+
+
+def _ser(msg, msgtype: str) -> bytes:
+    return bytes(TS.serialize_cdr(msg, msgtype))
+
+
+def write_babbling_bag(path, data: babbling.BabblingData, *, fixation: bool = True, start_ns: int = 100 * SEC):
+    """A bag as the recorder writes a babbling session: one row per step, trial markers, -1 at the end."""
+    writer = BagWriter(path)
+    ids = {}
+    for topic, msgtype in [
+        ("/babble/trial", "std_msgs/msg/Int32"),
+        ("/joint_states", "sensor_msgs/msg/JointState"),
+        *([("/egomotion/fixation", "geometry_msgs/msg/PointStamped")] if fixation else []),
+    ]:
+        ids[topic] = writer.add_topic(topic_spec(topic, msgtype))
+    previous = None
+    for k, (row, trial) in enumerate(zip(data.X, data.trial, strict=True)):
+        t = start_ns + k * PERIOD_NS
+        if trial != previous:
+            writer.write(ids["/babble/trial"], t, _ser(T["std_msgs/msg/Int32"](data=int(trial)), "std_msgs/msg/Int32"))
+            previous = trial
+        state = T["sensor_msgs/msg/JointState"](
+            header=_header(t),
+            name=list(data.joint_names),
+            position=np.asarray(row[:-2], dtype=float),
+            velocity=np.array([], dtype=float),
+            effort=np.array([], dtype=float),
+        )
+        writer.write(ids["/joint_states"], t, _ser(state, "sensor_msgs/msg/JointState"))
+        if fixation:
+            point = T["geometry_msgs/msg/Point"](x=float(row[-2]), y=float(row[-1]), z=0.0)
+            msg = T["geometry_msgs/msg/PointStamped"](header=_header(t), point=point)
+            writer.write(ids["/egomotion/fixation"], t, _ser(msg, "geometry_msgs/msg/PointStamped"))
+    end = start_ns + len(data.X) * PERIOD_NS
+    writer.write(ids["/babble/trial"], end, _ser(T["std_msgs/msg/Int32"](data=END_OF_BABBLING), "std_msgs/msg/Int32"))
+    # The robot at rest after the babbling: rows the learner must not use.
+    for k in range(8):
+        t = end + k * PERIOD_NS
+        state = T["sensor_msgs/msg/JointState"](
+            header=_header(t),
+            name=list(data.joint_names),
+            position=np.full(len(data.joint_names), 9.0),
+            velocity=np.array([], dtype=float),
+            effort=np.array([], dtype=float),
+        )
+        writer.write(ids["/joint_states"], t, _ser(state, "sensor_msgs/msg/JointState"))
+        if fixation:
+            point = T["geometry_msgs/msg/Point"](x=99.0, y=99.0, z=0.0)
+            msg = T["geometry_msgs/msg/PointStamped"](header=_header(t), point=point)
+            writer.write(ids["/egomotion/fixation"], t, _ser(msg, "geometry_msgs/msg/PointStamped"))
+    writer.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def session() -> babbling.BabblingData:
+    # The fast stand-in for the camera (geometric fixation + 0.5 px random walk), short but separable babbling.
+    return babbling.simulate_babbling(design="independent", trials=8, steps=40, estimator="truth", seed=1)
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory, session) -> tuple[Path, Path, str]:
+    """``learner stage1`` run once on the session's bag: (bag, output folder, what it printed)."""
+    root = tmp_path_factory.mktemp("stage1")
+    bag = write_babbling_bag(root / "babbling", session)
+    out = root / "run"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        status = cli(["stage1", "--bag", str(bag), "--out", str(out), "--seed", "0"])
+    assert status == 0, printed.getvalue()
+    return bag, out, printed.getvalue()
+
+
+def test_stage1_cli_writes_the_body_schema_and_the_data_matrix(learned, session):
+    from bhr_learning import stage1
+
+    _, out, printed = learned
+    assert "[learner] stage 1: 320 rows from 8 trials" in printed
+    assert "Body schema: 2 limb(s)" in printed
+    limbs = [sorted(limb) for limb in stage1.read_body_schema(out / SCHEMA_FILE)["limbs"]]
+    assert sorted(limbs) == sorted(map(sorted, session.truth_limbs))
+    # The data matrix is the session itself (the rest rows after the -1 marker were dropped).
+    table = np.loadtxt(out / DATA_FILE, delimiter=",", comments="#", ndmin=2, dtype=str)
+    assert table[0].tolist() == ["trial", *session.joint_names, "x", "y"]
+    values = table[1:].astype(float)
+    np.testing.assert_array_equal(values[:, 0], session.trial)
+    np.testing.assert_allclose(values[:, 1:], session.X, atol=1e-6)
+
+
+def schema_without_timing(path: Path) -> dict:
+    """A body_schema.yaml without the one entry that may differ between identical runs (the seconds taken)."""
+    data = yaml.safe_load(path.read_text())
+    data["evidence"].pop("seconds")
+    return data
+
+
+def test_stage1_same_seed_same_schema(tmp_path, learned):
+    bag, out, _ = learned
+    assert cli(["stage1", "--bag", str(bag), "--out", str(tmp_path / "again"), "--quiet"]) == 0
+    assert schema_without_timing(tmp_path / "again" / SCHEMA_FILE) == schema_without_timing(out / SCHEMA_FILE)
+
+
+def test_missing_bag_and_missing_topic_are_one_clear_line(tmp_path, session, capsys):
+    assert cli(["stage1", "--bag", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("learner: error: bag ") and "nothing does not exist" in err and "Traceback" not in err
+    blind = write_babbling_bag(tmp_path / "blind", session, fixation=False)
+    assert cli(["stage1", "--bag", str(blind), "--out", str(tmp_path / "o")]) == 1
+    assert "/egomotion/fixation" in capsys.readouterr().err
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "metadata.yaml").write_text("not: a bag\n")
+    assert cli(["stage1", "--bag", str(tmp_path / "junk"), "--out", str(tmp_path / "o")]) == 1
+    assert "junk" in capsys.readouterr().err
+    assert cli(["stage1", "--bag", str(blind), "--out", str(tmp_path / "o"), "--readout", "best"]) == 1
+    assert "unknown readout 'best'; expected one of auto" in capsys.readouterr().err
+    assert cli(["stage2", "--bag", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")]) == 1
+    assert "nothing does not exist" in capsys.readouterr().err
+
+
+def test_executable_exit_codes(tmp_path):
+    exe = [sys.executable, "-m", "bhr_learning.learner_node"]
+    usage = subprocess.run([*exe, "stage1", "--bag"], capture_output=True, text=True, timeout=60)
+    assert usage.returncode == 2 and "usage: learner" in usage.stderr
+    missing = subprocess.run(
+        [*exe, "stage1", "--bag", str(tmp_path / "x"), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert missing.returncode == 1 and "does not exist" in missing.stderr and "Traceback" not in missing.stderr

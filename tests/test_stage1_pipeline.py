@@ -1,0 +1,251 @@
+"""Stage 1 end to end on the simulated robot: babbler -> driver -> camera -> egomotion -> recorder -> learner.
+
+The babbler is first checked alone, against a probe standing in for the driver (commands inside the limits,
+smooth, trial boundaries, exit 0). Then the whole graph runs faster than real time under sim time
+(``dynamixel_driver port:=sim real_time_factor:=2 publish_clock:=true``, every other node ``use_sim_time``),
+the recorder keeps ``joint_states``, ``egomotion/fixation`` and ``babble/trial``, and ``learner stage1`` turns
+the bag into ``body_schema.yaml``; the learner node's ``~/train`` / ``~/status`` services are run on the same
+bag. The slow variant repeats the session with the servo ids permuted in the simulated world.
+
+Real time factor 2 (not 4): on the shared 2-core machine, at 4x the driver's bus cycles and the camera's
+renders fall behind (joint_states gaps of 0.5 s of sim time were measured) and a quarter of the rows lose
+their data; at 2x about 4 % do.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Int32
+from std_srvs.srv import Trigger
+
+from bhr_driver.robot_model import RobotDescription, find_config
+from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
+from bhr_ws.graph import GraphError, find_executable
+
+pytestmark = pytest.mark.integration
+
+ROBOT = RobotDescription.load()
+JOINTS = [j.name for j in sorted(ROBOT.joints, key=lambda j: j.servo_id)]
+LIMITS = np.array([[j.min, j.max] for j in sorted(ROBOT.joints, key=lambda j: j.servo_id)])
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RTF = 2.0
+CAMERA_HZ = 12.0  # sim time: a fixation sample within 50 ms of every 125 ms step
+# 50 s of babbling in sim time (25 s wall at 2x), the independent design. With the study's design (every joint
+# on one waveform per trial) the view's dependence on the joints is identifiable only along one direction per
+# trial: 6 trials for 6 joints left the readouts at the noise (measured live: limbs [1, 2, 5, 6], [3], [4]).
+# With the independent design, offline (simulate_babbling, ransac egomotion, 7 seeds each) 6 x 40 steps found
+# the arms for 0 of 2 seeds, 8 x 40 for 6 of 7, 10 x 40 for 8 of 8 (curvature margins 0.61-0.84).
+TRIALS, STEPS = 10, 40
+
+
+def wait_exit(graph, proc, timeout: float) -> int:
+    """Wait for ``proc`` to exit by itself, failing early if another node of the graph died."""
+    deadline = time.monotonic() + timeout
+    while proc.popen.poll() is None:
+        for child in graph.children:
+            if child is not proc and child.returncode is None and not child.alive():
+                raise GraphError(f"{child.name} exited with {child.popen.returncode}:\n{child.stderr()[-3000:]}")
+        if time.monotonic() > deadline:
+            raise GraphError(f"{proc.name} did not finish within {timeout} s:\n{proc.stderr()[-3000:]}")
+        time.sleep(0.1)
+    proc.returncode = proc.popen.returncode
+    return proc.returncode
+
+
+# -- the babbler alone ------------------------------------------------------------------------------
+def test_babbler_commands_stay_inside_limits_are_smooth_and_mark_trials(ros_graph):
+    probe = ros_graph.probe
+    commands = probe.subscribe("joint_commands", JointState, RELIABLE)
+    trials = probe.subscribe("babble/trial", Int32, RELIABLE)
+    done = probe.subscribe("babble/done", Bool, LATCHED)
+    # An initial pose near the limits (the amplitude must shrink there), reported in two partial messages
+    # per cycle, as a driver does when some reads fail.
+    initial = {name: 0.0 for name in JOINTS}
+    initial.update(r_elbow=1.45, l_shoulder_roll=-1.50, r_shoulder_pitch=0.4)
+    states = probe.node.create_publisher(JointState, "joint_states", 10)
+    halves = [JOINTS[:3], JOINTS[3:]]
+    tick = [0]
+
+    def publish_state() -> None:
+        names = halves[tick[0] % 2]
+        tick[0] += 1
+        states.publish(JointState(name=names, position=[initial[n] for n in names]))
+
+    probe.node.create_timer(0.02, publish_state)
+    params = {"trials": 3, "steps": 20, "period_s": 0.05, "start_delay_s": 0.2, "seed": 4, "wait_subscribers": 1}
+    babbler = ros_graph.start("babbler", params)
+    assert wait_exit(ros_graph, babbler, 60) == 0
+    assert done.wait(1, 10)[0].data is True
+    assert [m.data for m in trials.wait(4, 10)] == [0, 1, 2, -1]
+
+    plan = plan_babbling(
+        JOINTS,
+        np.array([initial[n] for n in JOINTS]),
+        LIMITS,
+        design="study",
+        amplitude=0.3,
+        trials=3,
+        steps=20,
+        period_s=0.05,
+        seed=4,
+        max_speed_rad_s=0.5 * AX12_NO_LOAD_SPEED_RAD_S,
+    )
+    received = list(commands.messages)
+    assert all(list(m.name) == JOINTS for m in received)
+    positions = np.array([m.position for m in received])
+    velocities = np.array([m.velocity for m in received])
+    assert np.all(positions >= LIMITS[:, 0]) and np.all(positions <= LIMITS[:, 1])
+    # Every command is the next row of the plan made from the probe's pose (a few late ticks may skip one).
+    row, skipped = -1, 0
+    for p in positions:
+        start = row + 1
+        while row + 1 < len(plan) and not np.allclose(plan.positions[row + 1], p, atol=1e-9):
+            row += 1
+        row += 1
+        assert row < len(plan), f"command {p} is not in the plan after row {start - 1}"
+        skipped += row - start
+    assert row == len(plan) - 1 and skipped <= len(plan) // 10, f"{skipped} of {len(plan)} steps skipped"
+    # Smooth: a step is at most the speed limit times the period (twice that across one skipped step).
+    step_limit = 0.5 * AX12_NO_LOAD_SPEED_RAD_S * 0.05
+    assert plan.max_step() <= step_limit
+    assert np.abs(np.diff(positions, axis=0)).max() <= 2 * step_limit
+    assert np.abs(positions[0] - plan.initial).max() <= step_limit
+    # The amplitude shrank near the limits: r_elbow never came within 0.02 rad of 1.571.
+    assert positions[:, JOINTS.index("r_elbow")].max() <= LIMITS[JOINTS.index("r_elbow"), 1] - 0.02 + 1e-9
+    assert np.all(velocities >= 0) and velocities.shape == positions.shape
+
+
+def test_babbler_unknown_design_or_joint_names_the_parameter(ros_graph):
+    bad = ros_graph.start("babbler", {"design": "white_noise"})
+    assert bad.popen.wait(timeout=30) == 1
+    assert "parameter design" in bad.stderr() and "study" in bad.stderr() and "Traceback" not in bad.stderr()
+    joint = ros_graph.start("babbler", {"joints": ["r_elbow", "tail"]})
+    assert joint.popen.wait(timeout=30) == 1
+    assert "parameter joints" in joint.stderr() and "tail" in joint.stderr()
+
+
+# -- the whole stage on the simulated robot ---------------------------------------------------------
+def babbling_session(graph, bag: Path, sim_config: Path | None = None, trials: int = TRIALS) -> Path:
+    """Run a short babbling session on the simulated robot and record it; returns the bag."""
+    sim_time = {"use_sim_time": True}
+    driver = {"port": "sim", "real_time_factor": RTF, "publish_clock": True, **sim_time}
+    if sim_config is not None:
+        driver["sim_config"] = str(sim_config)
+    graph.start("dynamixel_driver", driver)
+    graph.start("camera", {"source": "sim", "scene": "crawl", "rate_hz": CAMERA_HZ, **sim_time})
+    graph.start("egomotion", sim_time)
+    topics = ["joint_states", "egomotion/fixation", "babble/trial"]
+    recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **sim_time})
+    # wait_subscribers 1: the first trial starts only once the recorder listens to babble/trial.
+    babbling = {"design": "independent", "trials": trials, "steps": STEPS, "wait_subscribers": 1}
+    babbler = graph.start("babbler", {**babbling, **sim_time})
+    assert wait_exit(graph, babbler, 60 + 3 * trials * STEPS * 0.125 / RTF) == 0
+    assert recorder.stop(timeout=20) == 0
+    return bag
+
+
+def check_recording(bag: Path, trials: int) -> None:
+    """The bag holds every trial boundary and nearly every step of every trial."""
+    from bhr_learning.bags import open_bag
+    from bhr_learning.datasets import babbling_dataset
+
+    with open_bag(bag) as reader:
+        markers = [msg.data for _, msg in reader.decoded(["/babble/trial"])]
+    assert markers == [*range(trials), -1]
+    rows = babbling_dataset(bag, period_s=0.125)
+    per_trial = np.bincount(rows.groups[rows.groups >= 0], minlength=trials)
+    # Rows drop where a stream has a gap longer than the alignment tolerance: on the shared 2-core machine a
+    # starved driver or camera loses up to half a trial's rows (measured: 14 of 40 at load average 9).
+    assert per_trial.min() >= STEPS // 4, f"rows per trial {per_trial.tolist()}\n{rows.report}"
+
+
+def learn(bag: Path, out: Path) -> subprocess.CompletedProcess:
+    run = subprocess.run(
+        [find_executable("learner"), "stage1", "--bag", str(bag), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert run.returncode == 0, run.stderr
+    return run
+
+
+def learned_and_true_limbs(out: Path, sim_config: Path | None) -> tuple[list[list[int]], list[list[int]]]:
+    """The limbs of body_schema.yaml (each motor 1..6 in exactly one) and the simulated world's arms."""
+    from bhr_driver.sim.chain import load_sim_config
+    from bhr_learning import stage1
+    from bhr_learning.babbling import truth_limbs_from_sim
+
+    schema = stage1.read_body_schema(out / "body_schema.yaml")
+    found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
+    assert sorted(m for limb in found for m in limb) == [1, 2, 3, 4, 5, 6], found
+    assert schema["readout"] == "curvature"  # the independent design makes the sign-free readout applicable
+    truth, _ = truth_limbs_from_sim(load_sim_config(str(sim_config) if sim_config else None), ROBOT)
+    return found, sorted(sorted(limb) for limb in truth)
+
+
+def test_stage1_on_the_simulated_robot(ros_graph, tmp_path):
+    bag = babbling_session(ros_graph, tmp_path / "babbling")
+    check_recording(bag, TRIALS)
+    run = learn(bag, tmp_path / "stage1")
+    assert "[learner] stage 1: learning the body schema" in run.stdout and "Body schema:" in run.stdout
+    found, truth = learned_and_true_limbs(tmp_path / "stage1", None)
+
+    # The learner node on the same bag: ~/train answers at once, ~/status follows the job to its result.
+    node = ros_graph.start("learner", {"bag": str(bag), "stage": 1, "out": str(tmp_path / "node")})
+    probe = ros_graph.probe
+    status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=30)
+    assert not status.success and status.message.startswith("idle")
+    started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=10)
+    assert started.success, started.message
+    again = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=10)
+    assert not again.success and "already running" in again.message
+    deadline = time.monotonic() + 180
+    while True:
+        status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=10)
+        if not status.message.startswith("running"):
+            break
+        assert time.monotonic() < deadline, status.message
+        time.sleep(0.5)
+    assert status.success and status.message.startswith("succeeded: Body schema"), status.message
+    schemas = [yaml.safe_load((tmp_path / run / "body_schema.yaml").read_text()) for run in ("node", "stage1")]
+    for schema in schemas:
+        schema["evidence"].pop("seconds")  # the one entry that differs between identical runs
+    assert schemas[0] == schemas[1], "the node and the CLI learned different schemas from one bag and seed"
+    assert "training succeeded" in node.stderr()
+
+    # The science, last: on a live 10-trial session on the loaded 2-core machine the curvature readout found
+    # the arms in 9 of 10 runs measured here (default and permuted wiring); a miss is reported as XFAIL, not
+    # hidden (the slow test below babbles 20 trials and must find them).
+    if found != truth:
+        pytest.xfail(f"learned limbs {found}, simulated wiring {truth} (short live session)\n{run.stdout}")
+
+
+@pytest.mark.slow
+def test_stage1_on_a_robot_wired_differently(ros_graph, tmp_path):
+    """Left arm on ids 1, 2, 5 and right arm on 3, 4, 6: the schema must follow the wiring, not the names.
+
+    20 trials, as the study babbled (100 s of sim time, 50 s wall at 2x): long enough to assert the result.
+    """
+    world = yaml.safe_load(find_config("sim_robot.yaml").read_text())
+    ids = {"l_shoulder_pitch": 1, "l_shoulder_roll": 2, "l_elbow": 5, "r_shoulder_pitch": 3, "r_shoulder_roll": 4}
+    ids["r_elbow"] = 6
+    for servo in world["sim"]["servos"]:
+        servo["id"] = ids[servo["joint"]]
+    sim_config = tmp_path / "permuted_sim_robot.yaml"
+    sim_config.write_text(yaml.safe_dump(world, sort_keys=False))
+    bag = babbling_session(ros_graph, tmp_path / "babbling", sim_config, trials=20)
+    check_recording(bag, 20)
+    run = learn(bag, tmp_path / "stage1")
+    found, truth = learned_and_true_limbs(tmp_path / "stage1", sim_config)
+    assert truth == [[1, 2, 5], [3, 4, 6]]
+    assert found == truth, f"learned limbs {found}, simulated wiring {truth}\n{run.stdout}"
