@@ -110,15 +110,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "tracking_lag_s": round(float(lag), 2),
         "median_tracking_error_rad": round(float(np.median(errors)), 4) if errors else None,
         "wall_time_s": round(time.monotonic() - started, 1),
-        "stages_available": [],
-        "note": "stages 1-3 (babbling, exploration, imitation) join this pipeline as they are built",
+        "stages_run": [],
+        "note": "bhr demo does not run the learning stages yet; README 'Running the learning stages by hand'",
     }
     (run / "bringup.json").write_text(json.dumps(summary, indent=2) + "\n")
     _say(
         f"joint_states at {summary['joint_states_rate_hz']} Hz; median tracking error "
         f"{summary['median_tracking_error_rad']} rad at a lag of {summary['tracking_lag_s']} s"
     )
-    _say("learning stages 1-3 are not part of this version yet; only the robot bring-up ran")
+    _say("only the robot bring-up ran: the demo does not chain the learning stages yet (README: by hand)")
     _say(f"done in {summary['wall_time_s']} s; summary in {run / 'bringup.json'}")
     return 0
 
