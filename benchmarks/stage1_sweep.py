@@ -29,18 +29,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
-import copy
 import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from bhr_driver.robot_model import find_config
 from bhr_driver.sim.chain import sim_config_from_dict
-from bhr_learning.babbling import BabblingData, simulate_babbling
+from bhr_learning.babbling import BabblingData, sim_world, simulate_babbling
 from bhr_learning.body_schema import score_against_truth
 from bhr_learning.lvq import lvq1_reference, train_lvq1
 from bhr_learning.som import quantisation_error, train_som
@@ -50,20 +47,7 @@ WIRINGS = ("default", "permuted", "mirrored")
 
 
 def world(kind: str):
-    data = copy.deepcopy(yaml.safe_load(find_config("sim_robot.yaml").read_text()))
-    for s in data["sim"]["servos"]:
-        if kind == "permuted":
-            s["joint"] = {
-                1: "l_shoulder_pitch",
-                2: "l_shoulder_roll",
-                5: "l_elbow",
-                3: "r_shoulder_pitch",
-                4: "r_shoulder_roll",
-                6: "r_elbow",
-            }[s["id"]]
-        if kind == "mirrored" and s["joint"].startswith("l_"):
-            s["mirrored"] = True
-    return sim_config_from_dict(data, kind)
+    return sim_config_from_dict(sim_world(kind), kind)
 
 
 def save_data(path: Path, d: BabblingData) -> None:

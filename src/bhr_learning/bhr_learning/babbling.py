@@ -37,7 +37,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DESIGNS", "BabblingData", "babbling_references", "simulate_babbling", "truth_limbs_from_sim"]
+__all__ = [
+    "DESIGNS",
+    "WIRINGS",
+    "BabblingData",
+    "babbling_references",
+    "sim_world",
+    "simulate_babbling",
+    "truth_limbs_from_sim",
+]
 
 #: Valid babbling design names (see the module docstring).
 DESIGNS = ("study", "independent")
@@ -208,6 +216,46 @@ class BabblingData:
     def fixation(self) -> np.ndarray:
         """``(N, 2)`` fixation points (px)."""
         return self.X[:, len(self.motor_ids) :]
+
+
+#: Simulated worlds the stage-1 checks run on: the default wiring, the left arm on ids 1, 2, 5 (right arm on
+#: 3, 4, 6), and the default wiring with the left arm's servos mounted mirrored.
+WIRINGS = ("default", "permuted", "mirrored")
+_PERMUTED_JOINTS = {
+    1: "l_shoulder_pitch",
+    2: "l_shoulder_roll",
+    5: "l_elbow",
+    3: "r_shoulder_pitch",
+    4: "r_shoulder_roll",
+    6: "r_elbow",
+}
+
+
+def sim_world(kind: str) -> dict:
+    """The packaged sim world (``config/sim_robot.yaml`` as a mapping) rewired or remounted as ``kind``.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`WIRINGS`.
+
+    Returns
+    -------
+    dict
+        A fresh mapping, ready for ``sim_config_from_dict`` or to be written as YAML.
+    """
+    import yaml
+
+    from bhr_driver.robot_model import find_config
+
+    _choice("wiring", kind, WIRINGS)
+    data = yaml.safe_load(find_config("sim_robot.yaml").read_text())
+    for servo in data["sim"]["servos"]:
+        if kind == "permuted":
+            servo["joint"] = _PERMUTED_JOINTS[servo["id"]]
+        if kind == "mirrored" and servo["joint"].startswith("l_"):
+            servo["mirrored"] = True
+    return data
 
 
 def truth_limbs_from_sim(sim_config: Any, robot: Any) -> tuple[list[list[int]], list[int]]:

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
-import yaml
 
-from bhr_driver.robot_model import find_config
 from bhr_driver.sim.chain import sim_config_from_dict
-from bhr_learning.babbling import DESIGNS, BabblingData, babbling_references, simulate_babbling
+from bhr_learning.babbling import DESIGNS, BabblingData, babbling_references, sim_world, simulate_babbling
 
 Q0 = np.array([0.0, 0.1, -0.2, 0.0, 0.3, 0.0])
 
@@ -78,22 +74,7 @@ def test_bad_reference_arguments_are_named(kwargs, match):
 
 
 def _world(kind: str):
-    data = yaml.safe_load(find_config("sim_robot.yaml").read_text())
-    data = copy.deepcopy(data)
-    for s in data["sim"]["servos"]:
-        if kind == "permuted":
-            # Left arm = ids 1, 2, 5; right arm = ids 3, 4, 6.
-            s["joint"] = {
-                1: "l_shoulder_pitch",
-                2: "l_shoulder_roll",
-                5: "l_elbow",
-                3: "r_shoulder_pitch",
-                4: "r_shoulder_roll",
-                6: "r_elbow",
-            }[s["id"]]
-        if kind == "mirrored" and s["joint"].startswith("l_"):
-            s["mirrored"] = True
-    return sim_config_from_dict(data, kind)
+    return sim_config_from_dict(sim_world(kind), kind)
 
 
 def test_simulated_session_is_deterministic_and_reports_the_worlds_truth():

@@ -7,7 +7,6 @@ many seeds, full sessions and the rendered-image egomotion.
 
 from __future__ import annotations
 
-import copy
 import csv
 import json
 
@@ -15,9 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from bhr_driver.robot_model import find_config
 from bhr_driver.sim.chain import sim_config_from_dict
-from bhr_learning.babbling import simulate_babbling
+from bhr_learning.babbling import sim_world, simulate_babbling
 from bhr_learning.body_schema import score_against_truth
 from bhr_learning.stage1 import learn_body_schema, read_body_schema, run_sweep, write_body_schema
 
@@ -26,19 +24,7 @@ FAST = {"restarts": 2, "epochs": 5, "ks": range(2, 8)}
 
 def world(kind: str, tmp_path=None):
     """The simulated world: default wiring, left arm = ids 1, 2, 5, or the left arm's servos mirrored."""
-    data = copy.deepcopy(yaml.safe_load(find_config("sim_robot.yaml").read_text()))
-    for s in data["sim"]["servos"]:
-        if kind == "permuted":
-            s["joint"] = {
-                1: "l_shoulder_pitch",
-                2: "l_shoulder_roll",
-                5: "l_elbow",
-                3: "r_shoulder_pitch",
-                4: "r_shoulder_roll",
-                6: "r_elbow",
-            }[s["id"]]
-        if kind == "mirrored" and s["joint"].startswith("l_"):
-            s["mirrored"] = True
+    data = sim_world(kind)
     if tmp_path is not None:
         path = tmp_path / f"sim_{kind}.yaml"
         path.write_text(yaml.safe_dump(data))
