@@ -34,8 +34,15 @@ def seconds(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
+# Joint speed of the test's moves: slow enough that the view shifts a few px per frame at RATE_HZ (at the
+# servos' full speed a frame could jump tens of px, which is not what babbling does).
+MOVE_SPEED_RAD_S = 0.5
+
+
 def command(publisher, **angles: float) -> None:
-    msg = JointState(name=list(angles), position=[float(v) for v in angles.values()])
+    msg = JointState(
+        name=list(angles), position=[float(v) for v in angles.values()], velocity=[MOVE_SPEED_RAD_S] * len(angles)
+    )
     publisher.publish(msg)
 
 
