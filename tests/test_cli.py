@@ -1,39 +1,29 @@
-"""The `bhr` command end to end: the demo on the simulated robot, and the bus scan."""
+"""The `bhr` command: option checks of the demo (tests/test_demo.py runs it), and the bus scan."""
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from bhr_ws.graph import DomainLease, ros_environment
-
 pytestmark = pytest.mark.integration
 
 BHR = str(Path(sys.executable).parent / "bhr")
 
 
-def test_quick_demo_writes_its_run_folder(tmp_path):
-    lease = DomainLease()
-    try:
-        env = ros_environment(lease.domain_id, tmp_path / "log")
-        result = subprocess.run(
-            [BHR, "demo", "--quick", "--out", str(tmp_path / "run")],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-    finally:
-        lease.release()
-    assert result.returncode == 0, result.stdout + result.stderr
-    summary = json.loads((tmp_path / "run" / "bringup.json").read_text())
-    assert summary["joint_states_rate_hz"] >= 45.0
-    assert summary["median_tracking_error_rad"] < 0.02
-    assert "done in" in result.stdout
+def test_demo_options_are_checked_before_anything_starts(tmp_path):
+    missing = subprocess.run(
+        [BHR, "demo", "--bvh", str(tmp_path / "nope.bvh"), "--out", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert missing.returncode == 2 and "nope.bvh: no such file" in missing.stderr
+    stage = subprocess.run([BHR, "demo", "--stage", "4"], capture_output=True, text=True, timeout=60)
+    assert stage.returncode == 2 and "expected 1, 2 or 3" in stage.stderr
+    assert not (tmp_path / "run").exists()
 
 
 def test_ping_scans_the_simulated_bus():

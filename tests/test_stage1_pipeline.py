@@ -28,7 +28,8 @@ from std_srvs.srv import Trigger
 
 from bhr_driver.robot_model import RobotDescription, find_config
 from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
-from bhr_ws.graph import GraphError, find_executable
+from bhr_ws.graph import find_executable
+from bhr_ws.pipeline import wait_exit
 
 pytestmark = pytest.mark.integration
 
@@ -45,20 +46,6 @@ CAMERA_HZ = 12.0  # sim time: a fixation sample within 50 ms of every 125 ms ste
 # With the independent design, offline (simulate_babbling, ransac egomotion, 7 seeds each) 6 x 40 steps found
 # the arms for 0 of 2 seeds, 8 x 40 for 6 of 7, 10 x 40 for 8 of 8 (curvature margins 0.61-0.84).
 TRIALS, STEPS = 10, 40
-
-
-def wait_exit(graph, proc, timeout: float) -> int:
-    """Wait for ``proc`` to exit by itself, failing early if another node of the graph died."""
-    deadline = time.monotonic() + timeout
-    while proc.popen.poll() is None:
-        for child in graph.children:
-            if child is not proc and child.returncode is None and not child.alive():
-                raise GraphError(f"{child.name} exited with {child.popen.returncode}:\n{child.stderr()[-3000:]}")
-        if time.monotonic() > deadline:
-            raise GraphError(f"{proc.name} did not finish within {timeout} s:\n{proc.stderr()[-3000:]}")
-        time.sleep(0.1)
-    proc.returncode = proc.popen.returncode
-    return proc.returncode
 
 
 # -- the babbler alone ------------------------------------------------------------------------------

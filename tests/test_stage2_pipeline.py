@@ -38,6 +38,8 @@ from visualization_msgs.msg import ImageMarker
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import load_sim_config
 from bhr_ws.graph import GraphError, find_executable
+from bhr_ws.pipeline import wait_output
+from bhr_ws.world_check import observe_pose, stamp_s
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -56,59 +58,6 @@ def _missing() -> list[str]:
         except GraphError:
             missing.append(name)
     return missing
-
-
-def stamp_s(msg) -> float:
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-
-
-def wait_output(proc, texts: list[str], timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while not all(t in proc.stderr() + proc.stdout() for t in texts):
-        if not proc.alive() or time.monotonic() > deadline:
-            raise GraphError(f"{proc.name} did not log {texts}:\n{proc.stderr()[-3000:]}")
-        time.sleep(0.05)
-
-
-def observe_pose(probe_states, probe_markers, publisher, command: np.ndarray, timeout: float = 20.0) -> np.ndarray:
-    """Send one pose, wait until the joints are there, return the markers of the second frame after that.
-
-    Returns ``[x_red, y_red, s_red, x_green, y_green, s_green]`` with NaN for a marker the tracker lost.
-    """
-    latest: dict[str, float] = {}
-    settled_at: list[float] = []
-
-    def reached(msg: JointState) -> bool:
-        latest.update(zip(msg.name, msg.position, strict=True))
-        ok = all(abs(latest.get(n, math.inf) - q) < 0.02 for n, q in zip(NAMES, command, strict=True))
-        if ok and not settled_at:
-            settled_at.append(stamp_s(msg))
-        return ok
-
-    probe_states.clear()
-    # A gentle move (1.5 rad/s), not a jump at the servo's full speed.
-    publisher.publish(JointState(name=NAMES, position=command.tolist(), velocity=[1.5] * len(NAMES)))
-    probe_states.wait(1, timeout=timeout, predicate=reached)
-    t0 = settled_at[0]
-
-    def frames() -> list[dict[str, ImageMarker]]:
-        by_stamp: dict[float, dict[str, ImageMarker]] = {}
-        for m in list(probe_markers.messages):
-            if stamp_s(m) > t0:
-                by_stamp.setdefault(stamp_s(m), {})[m.ns] = m
-        return [f for _, f in sorted(by_stamp.items()) if {"red", "green"} <= set(f)]
-
-    deadline = time.monotonic() + timeout
-    while len(frames()) < 2:
-        if time.monotonic() > deadline:
-            raise GraphError(f"no two complete marker frames after the pose settled at {t0:.2f} s")
-        time.sleep(0.02)
-    frame = frames()[1]
-    out = []
-    for colour in ("red", "green"):
-        m = frame[colour]
-        out += [m.position.x, m.position.y, m.scale] if m.action == ImageMarker.ADD else [math.nan] * 3
-    return np.array(out)
 
 
 def joint_state_gaps(bag, limits) -> dict[str, float]:
@@ -237,7 +186,7 @@ def test_explore_learn_limits_and_check_the_inverse_through_the_world(ros_graph,
     states = probe.subscribe("joint_states", JointState, 50)
     markers = probe.subscribe("markers", ImageMarker, 50)
     publisher = probe.publisher("joint_commands", JointState)
-    observed = np.stack([observe_pose(states, markers, publisher, q) for q in joints])
+    observed = np.stack([observe_pose(states, markers, publisher, NAMES, q) for q in joints])
     checked_at = time.monotonic()
 
     errors = reprojection_errors(targets, observed)

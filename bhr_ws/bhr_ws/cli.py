@@ -3,9 +3,10 @@
 Subcommands:
 
 ``bhr demo``
-    Runs what this version of BHR can do end to end on the simulated robot, through the real node graph
-    (``ax12_sim`` serving a pty + ``dynamixel_driver``, each its own process on loopback DDS), and writes
-    a run folder. The learning stages join this pipeline as their packages land.
+    Runs the whole study (stages 1-3) on the simulated robot through the real node graph, faster than real time,
+    and writes a run folder with the bags, the learned files and ``report.html`` (bhr_ws.pipeline).
+``bhr imitate FILE...``
+    Stage 3 alone: imitates BVH files on the simulated robot with a run's PONNET (bhr_ws.imitate).
 ``bhr ping``
     Scans a servo bus (real or simulated) and prints every servo that answers, ROS-free: the first
     thing to run when a real robot is plugged in.
@@ -18,135 +19,60 @@ Subcommands:
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
-import time
-from datetime import datetime
 from pathlib import Path
-
-import numpy as np
 
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bag_cli import add_bag_parser
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
-
-def _run_folder(out: str | None) -> Path:
-    folder = Path(out) if out else REPO_ROOT / "bhr_ws" / "runs" / datetime.now().strftime("%Y%m%d-%H%M%S")
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-def _say(text: str) -> None:
-    print(f"[bhr {time.strftime('%H:%M:%S')}] {text}", flush=True)
+def _stage(text: str) -> int:
+    try:
+        stage = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 1, 2 or 3, got {text!r}") from None
+    if stage not in (1, 2, 3):
+        raise argparse.ArgumentTypeError(f"expected 1, 2 or 3, got {stage}")
+    return stage
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Bring the simulated robot up through the node graph and drive it through a posture sequence."""
-    from sensor_msgs.msg import JointState
+    """Run the study (or one stage of it) through the node graph; see :mod:`bhr_ws.pipeline`."""
+    from bhr_ws import pipeline
 
-    from bhr_driver.robot_model import RobotDescription
-    from bhr_ws.graph import GraphError, NodeGraph
-
-    run = _run_folder(args.out)
-    robot = RobotDescription.load()
-    duration = 3.0 if args.quick else 8.0
-    _say(f"run folder {run}")
-    started = time.monotonic()
-    with NodeGraph(run / "processes") as graph:
-        try:
-            if args.robot == "sim":
-                _say(f"starting ax12_sim (simulated AX-12A chain on a pty) in ROS domain {graph.domain_id}")
-                port_file = run / "processes" / "ax12_sim.port"
-                sim = graph.start("ax12_sim", {"port_file": str(port_file), "seed": args.seed})
-                _wait_for_file(port_file, sim, 20.0)
-                port = port_file.read_text().strip()
-            else:
-                port = args.port
-            _say(f"starting dynamixel_driver on {port}")
-            graph.start("dynamixel_driver", {"port": port, "rate_hz": 50.0})
-            states = graph.probe.subscribe("joint_states", JointState)
-            states.wait(1, timeout=30.0)
-            _say("joint_states flowing; driving both arms through a smooth posture sequence")
-            pub = graph.probe.publisher("joint_commands", JointState)
-            names = robot.joint_names
-            states.clear()
-            t0 = time.monotonic()
-            sent: list[tuple[float, list[float]]] = []
-            while (t := time.monotonic() - t0) < duration:
-                # Each joint follows its own slow sinusoid at 40 % of its range: smooth, inside limits.
-                targets = []
-                for k, joint in enumerate(robot.joints):
-                    centre = 0.5 * (joint.min + joint.max)
-                    amplitude = 0.4 * (joint.max - joint.min) / 2
-                    targets.append(centre + amplitude * math.sin(2 * math.pi * 0.25 * t + k))
-                pub.publish(JointState(name=names, position=targets))
-                sent.append((time.monotonic(), targets))
-                time.sleep(0.02)
-            graph.check_alive()
-        except GraphError as exc:
-            _say(f"FAILED: {exc}")
-            return 1
-    received = states.messages
-    elapsed = states.receive_times[-1] - states.receive_times[0] if len(received) > 1 else 0.0
-    rate = (len(received) - 1) / elapsed if elapsed > 0 else 0.0
-    # The servos follow with a lag (speed limit + first-order response): report the error at the lag
-    # that fits best, and the lag itself.
-    lag, errors = min(
-        (
-            (lag, _tracking_errors(sent, received, states.receive_times, names, lag))
-            for lag in np.arange(0.0, 0.4, 0.01)
-        ),
-        key=lambda item: np.median(item[1]) if item[1] else np.inf,
+    if args.rtf <= 0:
+        print("bhr demo: --rtf must be positive", file=sys.stderr)
+        return 2
+    bvh = [Path(f) for f in args.bvh]
+    for path in bvh:
+        if not path.is_file():
+            print(f"bhr demo: --bvh {path}: no such file", file=sys.stderr)
+            return 2
+    if args.stage is not None and args.stage > 1 and not args.out:
+        # One stage on its own continues a run: the newest run folder that has the previous stage's outputs.
+        need = {2: "body_schema.yaml", 3: "ponnet_inverse.json"}[args.stage]
+        previous = pipeline.latest_run(need)
+        if previous is None:
+            print(
+                f"bhr demo --stage {args.stage}: no run under {pipeline.RUNS_DIR} has {need}; run the previous "
+                f"stage first or name a run folder with --out",
+                file=sys.stderr,
+            )
+            return 2
+        args.out = str(previous)
+    options = pipeline.DemoOptions(
+        out=pipeline.new_run_folder(args.out),
+        seed=args.seed,
+        quick=args.quick,
+        robot=args.robot,
+        port=args.port,
+        camera=args.camera,
+        bvh=bvh,
+        stages=(args.stage,) if args.stage else pipeline.STAGES,
+        rtf=args.rtf,
     )
-    summary = {
-        "robot": args.robot,
-        "seed": args.seed,
-        "duration_s": duration,
-        "joint_states_received": len(received),
-        "joint_states_rate_hz": round(rate, 1),
-        "tracking_lag_s": round(float(lag), 2),
-        "median_tracking_error_rad": round(float(np.median(errors)), 4) if errors else None,
-        "wall_time_s": round(time.monotonic() - started, 1),
-        "stages_run": [],
-        "note": "bhr demo does not run the learning stages yet; README 'Running the learning stages by hand'",
-    }
-    (run / "bringup.json").write_text(json.dumps(summary, indent=2) + "\n")
-    _say(
-        f"joint_states at {summary['joint_states_rate_hz']} Hz; median tracking error "
-        f"{summary['median_tracking_error_rad']} rad at a lag of {summary['tracking_lag_s']} s"
-    )
-    _say("only the robot bring-up ran: the demo does not chain the learning stages yet (README: by hand)")
-    _say(f"done in {summary['wall_time_s']} s; summary in {run / 'bringup.json'}")
-    return 0
-
-
-def _wait_for_file(path: Path, child, timeout: float) -> None:
-    from bhr_ws.graph import GraphError
-
-    deadline = time.monotonic() + timeout
-    while not (path.exists() and path.read_text().strip()):
-        if not child.alive():
-            raise GraphError(f"{child.name} exited early:\n{child.stderr()[-2000:]}")
-        if time.monotonic() > deadline:
-            raise GraphError(f"{child.name} did not write {path} within {timeout} s")
-        time.sleep(0.05)
-
-
-def _tracking_errors(sent, received, receive_times, names, lag_s: float) -> list[float]:
-    """|observed - commanded| for each received state against the command sent ``lag_s`` earlier."""
-    errors: list[float] = []
-    k = 0
-    for msg, t in zip(received, receive_times, strict=True):
-        while k + 1 < len(sent) and sent[k + 1][0] <= t - lag_s:
-            k += 1
-        if not sent or sent[k][0] > t - lag_s:
-            continue
-        command = dict(zip(names, sent[k][1], strict=True))
-        errors += [abs(p - command[n]) for n, p in zip(msg.name, msg.position, strict=True) if n in command]
-    return errors
+    return pipeline.run_demo(options, sys.argv[1:])
 
 
 def cmd_ping(args: argparse.Namespace) -> int:
@@ -200,12 +126,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bhr", description="BHR: a Bioloid humanoid that learns like an infant.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="run the pipeline end to end on the simulated robot")
+    demo = sub.add_parser(
+        "demo",
+        help="run the whole study (stages 1-3) on the simulated robot, with a report",
+        description="Run stages 1-3 through the node graph on the simulated robot (or the real one) and write a "
+        "run folder with the bags, body_schema.yaml, limits.yaml, the PONNET files, dtw.csv and report.html.",
+    )
     demo.add_argument("--out", help="run folder (default bhr_ws/runs/<timestamp>)")
     demo.add_argument("--seed", type=int, default=0, help="seed of every stochastic part")
-    demo.add_argument("--quick", action="store_true", help="a short run for smoke tests")
+    demo.add_argument("--quick", action="store_true", help="a short run for smoke tests (about 3 minutes)")
+    demo.add_argument("--stage", type=_stage, help="run only this stage, from the previous stage's outputs in --out")
+    demo.add_argument("--bvh", nargs="+", default=[], metavar="FILE", help="stage 3: your demonstrations (BVH)")
     demo.add_argument("--robot", choices=["sim", "real"], default="sim", help="simulated robot or hardware")
     demo.add_argument("--port", default="/dev/ttyUSB0", help="with --robot real: the servo bus port")
+    demo.add_argument("--camera", default="0", help="with --robot real: camera device index or path")
+    demo.add_argument("--rtf", type=float, default=2.0, help="simulated robot: sim seconds per wall second")
     demo.set_defaults(func=cmd_demo)
 
     ping = sub.add_parser("ping", help="scan a servo bus and list the servos that answer")
@@ -226,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except KeyboardInterrupt:
-        _say("interrupted; every child process was stopped")
+        print("bhr: interrupted; every child process was stopped", file=sys.stderr)
         return 130
 
 

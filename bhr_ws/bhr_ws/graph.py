@@ -210,6 +210,9 @@ class NodeGraph:
             popen = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL, env=self.env)
         child = NodeProcess(label, argv, popen, stdout_path, stderr_path)
         self.children.append(child)
+        # Every child's PID on disk: whoever started the graph can check that none outlived it.
+        with open(self.work_dir / "pids.txt", "a") as pids:
+            pids.write(f"{popen.pid} {label}\n")
         return child
 
     @property

@@ -1,0 +1,569 @@
+"""``bhr demo``: the whole study, stage by stage, through the real node graph, into one run folder.
+
+Each stage starts its own graph of node processes (bhr_ws.graph: an isolated ROS domain on loopback), runs it
+faster than real time under sim time on the simulated robot (``dynamixel_driver port:=sim publish_clock:=true``,
+every other node ``use_sim_time``) or in real time on hardware, and stops it before the next stage starts:
+
+- stage 1: driver + ``camera scene:=crawl`` + ``egomotion`` + ``recorder`` + ``babbler`` (the independent design,
+  which the body schema needs; in a full run a second session with the study's design, which the study's own
+  readout is scored on) -> ``learner`` node (``~/train``) -> ``body_schema.yaml``; then the study's Figure-34 sweep
+  (ROS-free, in this process) on the recorded sessions -> ``stage1_sweep/``;
+- stage 2: driver + ``camera scene:=sit`` + ``marker_tracker`` + ``recorder`` + ``explorer`` -> ``limits.yaml``;
+  ``learner`` stage 2 -> PONNET files; then PONNET's inverse drives the same running robot to held-out targets
+  (:mod:`bhr_ws.world_check`) -> ``stage2_check.json``;
+- stage 3: :func:`bhr_ws.imitate.run_imitation` (driver + camera + marker_tracker + recorder + ``imitator``)
+  -> ``dtw.csv``, ``dtw.json``, Figures 35-37.
+
+``run.json`` records every stage's status, wall time and headline figures as soon as the stage ends; the report
+(:mod:`bhr_ws.report`) is written at the end whatever happened, so an interrupted or failed run still says what
+finished and what is missing. Ctrl-C stops every child by PID (the recorder finalises its bag on SIGINT).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+RUNS_DIR = REPO_ROOT / "bhr_ws" / "runs"
+STAGES = (1, 2, 3)
+STAGE_NAMES = {1: "limb affordance by motor babbling", 2: "self-exploration and PONNET", 3: "imitation and DTW"}
+#: What a person does to the real robot before each stage (the simulated world switches scenes by itself).
+REAL_ROBOT_SETUP = {
+    1: "put the robot on all fours (crawling position), head camera facing the floor ahead",
+    2: "sit the robot up, a red marker on its right hand and a green one on its left, arms free to move",
+    3: "keep the robot sitting with its markers, as in stage 2",
+}
+
+
+class DemoError(RuntimeError):
+    """A stage cannot run or failed (the message says which part and why)."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How much of each stage a run does (``QUICK`` for smoke tests, ``FULL`` for the study)."""
+
+    trials: int
+    steps: int
+    study_session: bool
+    sweep_restarts: int
+    sweep_grids: tuple[tuple[int, int], ...]
+    lvqs_example_epochs: int
+    poses: int
+    epochs: int
+    check_targets: int
+
+
+# Babbling 40 steps per trial (not the study's 100): with the independent design 10 x 40 steps find the arms in
+# 9 of 10 live sessions (tests/test_stage1_pipeline.py); the quick run babbles 16 x 40 (80 s of sim time) for a
+# margin, the full run 20 x 40 per design.
+FULL = Plan(
+    trials=20,
+    steps=40,
+    study_session=True,
+    sweep_restarts=10,
+    sweep_grids=((5, 5), (7, 7), (15, 15), (20, 20), (30, 30)),
+    lvqs_example_epochs=2000,
+    poses=30,
+    epochs=1000,
+    check_targets=20,
+)
+QUICK = Plan(
+    trials=16,
+    steps=40,
+    study_session=False,
+    sweep_restarts=3,
+    sweep_grids=((5, 5), (7, 7)),
+    lvqs_example_epochs=200,
+    poses=14,
+    epochs=400,
+    check_targets=10,
+)
+
+
+@dataclass
+class DemoOptions:
+    """The ``bhr demo`` command line."""
+
+    out: Path
+    seed: int = 0
+    quick: bool = False
+    robot: str = "sim"
+    port: str = "/dev/ttyUSB0"
+    camera: str = "0"
+    bvh: list[Path] = field(default_factory=list)
+    stages: tuple[int, ...] = STAGES
+    rtf: float = 2.0
+
+    @property
+    def plan(self) -> Plan:
+        return QUICK if self.quick else FULL
+
+    @property
+    def sim(self) -> bool:
+        return self.robot == "sim"
+
+
+Say = Callable[[str], None]
+
+
+def say(text: str) -> None:
+    print(f"[bhr {time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+def new_run_folder(out: str | None) -> Path:
+    folder = Path(out) if out else RUNS_DIR / datetime.now().strftime("%Y%m%d-%H%M%S")
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def latest_run(requirement: str) -> Path | None:
+    """The newest folder under ``bhr_ws/runs`` holding ``requirement`` (a file name), or None."""
+    if not RUNS_DIR.is_dir():
+        return None
+    found = [p for p in RUNS_DIR.iterdir() if (p / requirement).exists()]
+    return max(found, key=lambda p: (p / requirement).stat().st_mtime) if found else None
+
+
+# -- the run record -----------------------------------------------------------------------------------
+class RunRecord:
+    """``run.json``: what ran, how long, with what result; rewritten after every change."""
+
+    def __init__(self, run: Path, options: DemoOptions, argv: list[str]) -> None:
+        self.path = run / "run.json"
+        previous = self._read()
+        self.data: dict[str, Any] = {
+            "command": "bhr " + " ".join(argv),
+            "started": datetime.now().isoformat(timespec="seconds"),
+            "seed": options.seed,
+            "quick": options.quick,
+            "robot": options.robot,
+            "plan": asdict(options.plan),
+            "stages": previous.get("stages", {}),
+        }
+        for stage in STAGES:
+            self.data["stages"].setdefault(str(stage), {"status": "not run", "wall_s": None, "message": ""})
+        self.write()
+
+    def _read(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def stage(self, stage: int, status: str, wall_s: float | None = None, message: str = "", **details: Any) -> None:
+        entry = {"status": status, "wall_s": None if wall_s is None else round(wall_s, 1), "message": message}
+        if details:
+            entry["details"] = details
+        self.data["stages"][str(stage)] = entry
+        self.write()
+
+    def finish(self, wall_s: float) -> None:
+        self.data["wall_s"] = round(wall_s, 1)
+        self.write()
+
+    def write(self) -> None:
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.data, indent=2, default=_json_default) + "\n")
+        tmp.replace(self.path)
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+# -- following the nodes ------------------------------------------------------------------------------
+class LogRelay:
+    """Passes a child's milestone lines (``trial 3/20``, ``pose 5/30, ETA 40 s``, ...) on, once each."""
+
+    _ROS_PREFIX = re.compile(r"^\[\w+\] \[[\d.]+\] \[[^\]]+\]: ")
+
+    def __init__(self, proc: Any, patterns: tuple[str, ...], emit: Say, prefix: str) -> None:
+        self.proc, self.patterns, self.emit, self.prefix = proc, [re.compile(p) for p in patterns], emit, prefix
+        self._offset = 0
+
+    def poll(self) -> None:
+        text = self.proc.stderr() + ""
+        new, self._offset = text[self._offset :], len(text)
+        for line in new.splitlines():
+            message = self._ROS_PREFIX.sub("", line.strip())
+            if any(p.search(message) for p in self.patterns):
+                self.emit(f"{self.prefix}{message}")
+
+
+def wait_exit(graph: Any, proc: Any, timeout: float, relays: tuple[LogRelay, ...] = ()) -> int:
+    """Wait for ``proc`` to finish by itself, relaying milestones, failing early if another child died."""
+    from bhr_ws.graph import GraphError
+
+    deadline = time.monotonic() + timeout
+    while proc.popen.poll() is None:
+        for relay in relays:
+            relay.poll()
+        for child in graph.children:
+            if child is not proc and child.returncode is None and not child.alive():
+                raise GraphError(f"{child.name} exited with {child.popen.returncode}:\n{child.stderr()[-2000:]}")
+        if time.monotonic() > deadline:
+            raise GraphError(f"{proc.name} did not finish within {timeout:.0f} s:\n{proc.stderr()[-2000:]}")
+        time.sleep(0.2)
+    for relay in relays:
+        relay.poll()
+    proc.returncode = proc.popen.returncode
+    if proc.returncode != 0:
+        raise GraphError(f"{proc.name} exited with {proc.returncode}:\n{proc.stderr()[-2000:]}")
+    return proc.returncode
+
+
+def wait_output(proc: Any, texts: list[str], timeout: float) -> None:
+    from bhr_ws.graph import GraphError
+
+    deadline = time.monotonic() + timeout
+    while not all(t in proc.stderr() + proc.stdout() for t in texts):
+        if not proc.alive() or time.monotonic() > deadline:
+            raise GraphError(f"{proc.name} did not log {texts}:\n{proc.stderr()[-2000:]}")
+        time.sleep(0.05)
+
+
+def start_robot(graph: Any, options: DemoOptions, scene: str, rate_hz: float) -> dict[str, Any]:
+    """Driver and camera of either robot; returns the parameters every other node needs (sim time or not).
+
+    The simulated robot is ``ax12_sim`` serving Protocol 1.0 bytes on a pty (and ``/clock``, and the ground truth
+    the camera renders from), with ``dynamixel_driver`` on that pty exactly as on a USB adapter.
+    """
+    if options.sim:
+        timing = {"use_sim_time": True}
+        port_file = graph.work_dir / "ax12_sim.port"
+        port_file.unlink(missing_ok=True)
+        sim = graph.start(
+            "ax12_sim",
+            {"port_file": str(port_file), "real_time_factor": options.rtf, "publish_clock": True, "seed": options.seed},
+        )
+        port = wait_for_file(port_file, sim, 30.0)
+        graph.start("dynamixel_driver", {"port": port, **timing})
+        graph.start("camera", {"source": "sim", "scene": scene, "rate_hz": rate_hz, **timing})
+    else:
+        timing = {}
+        graph.start("dynamixel_driver", {"port": options.port})
+        graph.start("camera", {"source": options.camera, "rate_hz": 30.0})
+    return timing
+
+
+def wait_for_file(path: Path, child: Any, timeout: float) -> str:
+    """The stripped text of ``path`` once ``child`` has written it."""
+    from bhr_ws.graph import GraphError
+
+    deadline = time.monotonic() + timeout
+    while not (path.exists() and path.read_text().strip()):
+        if not child.alive():
+            raise GraphError(f"{child.name} exited early:\n{child.stderr()[-2000:]}")
+        if time.monotonic() > deadline:
+            raise GraphError(f"{child.name} did not write {path} within {timeout:.0f} s")
+        time.sleep(0.05)
+    return path.read_text().strip()
+
+
+def train_with_learner(graph: Any, stage: int, bag: Path, run: Path, seed: int, emit: Say, **params: Any) -> str:
+    """Start the ``learner`` node, call ``~/train``, follow ``~/status`` to the end; returns its message."""
+    from std_srvs.srv import Trigger
+
+    node = graph.start("learner", {"bag": str(bag), "stage": stage, "out": str(run), "seed": seed, **params})
+    probe = graph.probe
+    started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=60)
+    if not started.success:
+        raise DemoError(f"learner did not start stage {stage}: {started.message}")
+    relay = LogRelay(node, (r"^stage \d: ", r"learning: \d+/\d+ \(\d+0 %\)", r"epoch \d+00,"), emit, "  learner: ")
+    last = ""
+    while True:
+        relay.poll()
+        status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=30)
+        if not status.message.startswith("running"):
+            break
+        if not node.alive():
+            raise DemoError(f"learner exited during training:\n{node.stderr()[-2000:]}")
+        last = status.message
+        time.sleep(1.0)
+    relay.poll()
+    if not status.success:
+        raise DemoError(f"learner stage {stage} failed: {status.message} (last: {last})")
+    node.stop()
+    return status.message
+
+
+# -- stage 1 ------------------------------------------------------------------------------------------
+def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
+    from bhr_ws.graph import NodeGraph
+
+    plan = options.plan
+    sessions = [("babbling", "independent")] + ([("babbling_study", "study")] if plan.study_session else [])
+    session_s = plan.trials * plan.steps * 0.125 + 3.0
+    eta = len(sessions) * session_s / (options.rtf if options.sim else 1.0)
+    emit(
+        f"stage 1: babbling {len(sessions)} session(s) of {plan.trials} trials x {plan.steps} steps "
+        f"({', '.join(d for _, d in sessions)} design), about {eta:.0f} s"
+    )
+    bags = {}
+    with NodeGraph(run / "processes" / "stage1") as graph:
+        emit(f"stage 1: ROS domain {graph.domain_id}, node logs in {graph.work_dir}")
+        # 12 frames/s of sim time: a fixation sample within 50 ms of every 125 ms babbling step.
+        timing = start_robot(graph, options, "crawl", 12.0)
+        graph.start("egomotion", timing)
+        for bag_name, design in sessions:
+            bag = run / "bags" / bag_name
+            if bag.exists():
+                shutil.rmtree(bag)  # a repeated --stage 1 into the same folder records afresh
+            topics = ["joint_states", "egomotion/fixation", "babble/trial"]
+            recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing}, name=bag_name)
+            wait_output(recorder, [f"recording /{t} [" for t in ("joint_states", "egomotion/fixation")], 90)
+            babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": options.seed}
+            babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=f"babbler_{design}")
+            relay = LogRelay(babbler, (r"trial \d+/\d+", r"babbling done"), emit, f"  babbler ({design}): ")
+            wait_exit(graph, babbler, 120 + 3 * session_s, (relay,))
+            if recorder.stop(timeout=30) != 0:
+                raise DemoError(f"recorder of {bag_name} did not finalise:\n{recorder.stderr()[-2000:]}")
+            bags[design] = bag
+        emit("stage 1: learning the body schema (learner ~/train)")
+        message = train_with_learner(graph, 1, bags["independent"], run, options.seed, emit)
+    emit(f"stage 1: {message.removeprefix('succeeded: ')}")
+    sweep = stage1_sweep(run, bags, options, emit)
+    return {**schema_against_truth(run, options), "sweep": sweep, "bags": {k: str(v) for k, v in bags.items()}}
+
+
+def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
+    """The learned limbs and, on the simulated robot, the simulated wiring they should equal."""
+    from bhr_learning.stage1 import read_body_schema
+
+    schema = read_body_schema(run / "body_schema.yaml")
+    found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
+    out: dict[str, Any] = {"limbs": found, "readout": schema.get("readout")}
+    truth = simulated_truth() if options.sim else None
+    if truth is not None:
+        out["truth_limbs"] = truth
+        out["schema_matches_wiring"] = found == truth
+    return out
+
+
+def simulated_truth() -> list[list[int]]:
+    from bhr_driver.robot_model import RobotDescription
+    from bhr_driver.sim.chain import load_sim_config
+    from bhr_learning.babbling import truth_limbs_from_sim
+
+    truth, _ = truth_limbs_from_sim(load_sim_config(None), RobotDescription.load())
+    return sorted(sorted(limb) for limb in truth)
+
+
+def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: Say) -> dict[str, Any]:
+    """The study's Figure-34 sweep (and Figures 14, 28, 29, 32, 33, Tables 1-2) on the recorded sessions."""
+    from bhr_learning.babbling import BabblingData
+    from bhr_learning.learner_node import TrainingOptions, load_babbling_rows
+    from bhr_learning.stage1 import run_sweep
+
+    plan = options.plan
+    truth = simulated_truth() if options.sim else None
+    if truth is None:
+        emit("stage 1: the Figure-34 sweep scores against a known wiring; on the real robot it is skipped")
+        return {"skipped": "the real robot's wiring is not known to the scoring"}
+    datasets = {}
+    for design, bag in bags.items():
+        dataset, rows, trial = load_babbling_rows(bag, TrainingOptions(seed=options.seed))
+        names = list(dataset.columns[:-2])
+        datasets[design] = BabblingData(
+            X=rows,
+            trial=trial,
+            motor_ids=_motor_ids(names),
+            truth_limbs=truth,
+            joint_names=names,
+            info={"source": str(bag), "design": design, "rows": len(rows)},
+        )
+    emit(
+        f"stage 1: the study's Figure-34 sweep: SOM, LVQ, LVQS x {len(plan.sweep_grids)} grids x "
+        f"{plan.sweep_restarts} restarts on {', '.join(f'{k} ({len(d.X)} rows)' for k, d in datasets.items())}"
+    )
+    summary = run_sweep(
+        datasets,
+        run / "stage1_sweep",
+        restarts=plan.sweep_restarts,
+        grids=plan.sweep_grids,
+        seed=options.seed,
+        progress=lambda text: emit(f"  sweep: {text}"),
+        lvqs_example_epochs=plan.lvqs_example_epochs,
+        workers=2 if len(datasets) > 1 else 1,
+    )
+    means = {
+        name: {m: {g: round(v["mean"], 3) for g, v in grids.items()} for m, grids in entry["figure34"].items()}
+        for name, entry in summary["datasets"].items()
+    }
+    for name, methods in means.items():
+        emit(
+            f"stage 1: Figure 34 ({name}): "
+            + "; ".join(f"{m} {min(g.values()):.2f}-{max(g.values()):.2f}" for m, g in methods.items())
+            + " (chance 0.40; the study: LVQ and LVQS 1.0)"
+        )
+    return {"figure34_means": means, "seconds": summary.get("seconds")}
+
+
+def _motor_ids(joint_names: list[str]) -> list[int]:
+    from bhr_driver.robot_model import RobotDescription
+
+    ids = {j.name: j.servo_id for j in RobotDescription.load().joints}
+    return [ids[n] for n in joint_names]
+
+
+# -- stage 2 ------------------------------------------------------------------------------------------
+def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
+    from bhr_ws.graph import NodeGraph
+    from bhr_ws.world_check import check_inverse, within_bound
+
+    plan = options.plan
+    bag = run / "bags" / "exploration"
+    if bag.exists():
+        shutil.rmtree(bag)
+    emit(f"stage 2: exploring {plan.poses} random poses, learning the limits from the servo load")
+    with NodeGraph(run / "processes" / "stage2") as graph:
+        emit(f"stage 2: ROS domain {graph.domain_id}, node logs in {graph.work_dir}")
+        timing = start_robot(graph, options, "sit", 10.0)
+        graph.start("marker_tracker", timing)
+        topics = ["joint_states", "joint_commands", "markers"]
+        recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing})
+        wait_output(recorder, ["recording /joint_states [", "recording /markers ["], 90)
+        explorer = graph.start("explorer", {"poses": plan.poses, "seed": options.seed, "out": str(run), **timing})
+        relay = LogRelay(explorer, (r"pose \d+/\d+", r"stop", r"exploration finished"), emit, "  explorer: ")
+        wait_exit(graph, explorer, 120 + 10 * plan.poses, (relay,))
+        if recorder.stop(timeout=30) != 0:
+            raise DemoError(f"recorder of the exploration did not finalise:\n{recorder.stderr()[-2000:]}")
+        emit(f"stage 2: training PONNET both ways ({plan.epochs} epochs, learner ~/train)")
+        message = train_with_learner(graph, 2, bag, run, options.seed, emit, epochs=plan.epochs)
+        emit(f"stage 2: {message.removeprefix('succeeded: ').removeprefix('stage 2: ')}")
+        emit(f"stage 2: PONNET's inverse through the world: {plan.check_targets} held-out targets")
+        check = check_inverse(
+            graph.probe, run, targets=plan.check_targets, seed=options.seed, say=lambda t: emit(f"  check: {t}")
+        )
+    check["within_bound"] = within_bound(check)
+    (run / "stage2_check.json").write_text(json.dumps(check, indent=2) + "\n")
+    stats = check["reprojection_px"]
+    emit(
+        f"stage 2: re-projection error median {stats['median']:.1f} px, 95th percentile {stats['p95']:.1f} px "
+        f"({stats['missing']} of {stats['n'] + stats['missing']} hand positions lost; bound "
+        f"{check['bound']['median']:.0f} / {check['bound']['p95']:.0f} px)"
+    )
+    summary = json.loads((run / "stage2_summary.json").read_text())
+    return {
+        "bag": str(bag),
+        "samples": summary.get("samples"),
+        "limits": summary.get("limits"),
+        "reprojection_px": stats,
+        "within_bound": check["within_bound"],
+    }
+
+
+# -- stage 3 ------------------------------------------------------------------------------------------
+def run_stage3(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
+    from bhr_ws.imitate import run_imitation
+
+    missing = [n for n in ("ponnet_inverse.json", "limit_points.yaml") if not (run / n).exists()]
+    if missing:
+        raise DemoError(f"stage 3 needs stage 2's {', '.join(missing)} in {run}: run `bhr demo --stage 2` first")
+    bag = run / "bags" / "imitation"
+    if bag.exists():
+        shutil.rmtree(bag)
+    what = f"{len(options.bvh)} BVH file(s)" if options.bvh else "the four generated demonstrations"
+    emit(f"stage 3: imitating {what}")
+    result = run_imitation(
+        run,
+        list(options.bvh),
+        out=run,
+        seed=options.seed,
+        rtf=options.rtf,
+        say=emit,
+        robot=options.robot,
+        port=options.port,
+        camera=options.camera,
+        bag=bag,
+        graph_logs=run / "processes" / "stage3",
+    )
+    return {"bag": str(bag), "dtw": result}
+
+
+RUNNERS: dict[int, Callable[[Path, DemoOptions, Say], dict[str, Any]]] = {1: run_stage1, 2: run_stage2, 3: run_stage3}
+
+
+# -- the whole demo -----------------------------------------------------------------------------------
+def run_demo(options: DemoOptions, argv: list[str], emit: Say = say) -> int:
+    """Run the chosen stages into ``options.out``; returns the exit code (0 all done, 1 failed, 130 Ctrl-C)."""
+    from bhr_ws.graph import GraphError
+
+    run = options.out
+    record = RunRecord(run, options, argv)
+    started = time.monotonic()
+    mode = f"simulated robot at {options.rtf:g}x real time" if options.sim else f"real robot on {options.port}"
+    emit(f"run folder {run}; {mode}; seed {options.seed}; {'quick' if options.quick else 'full'} run")
+    code = 0
+    for stage in options.stages:
+        emit(f"== stage {stage}/3: {STAGE_NAMES[stage]} ==")
+        record.stage(stage, "running")
+        t0 = time.monotonic()
+        try:
+            if not options.sim:
+                operator_ready(stage, emit)
+            details = RUNNERS[stage](run, options, emit)
+        except KeyboardInterrupt:
+            record.stage(stage, "interrupted", time.monotonic() - t0, "stopped by Ctrl-C; every child was stopped")
+            emit(f"stage {stage} interrupted after {time.monotonic() - t0:.0f} s; every child process was stopped")
+            code = 130
+            break
+        except (DemoError, GraphError, OSError, ValueError, RuntimeError) as exc:
+            message = str(exc).strip()
+            record.stage(stage, "failed", time.monotonic() - t0, message)
+            emit(f"stage {stage} FAILED after {time.monotonic() - t0:.0f} s: {message.splitlines()[0]}")
+            for line in message.splitlines()[1:12]:
+                emit(f"  {line}")
+            if not isinstance(exc, DemoError | GraphError):
+                traceback.print_exc(file=sys.stderr)
+            code = 1
+            break
+        wall = time.monotonic() - t0
+        record.stage(stage, "done", wall, "", **details)
+        emit(f"stage {stage} done in {wall:.0f} s")
+    record.finish(time.monotonic() - started)
+    report = write_report_safely(run, emit)
+    walls = ", ".join(
+        f"stage {s} {e['status']}" + (f" {e['wall_s']:.0f} s" if e.get("wall_s") is not None else "")
+        for s, e in sorted(record.data["stages"].items())
+    )
+    emit(f"{walls}; total {time.monotonic() - started:.0f} s")
+    if report is not None:
+        emit(f"report: {report}")
+    return code
+
+
+def operator_ready(stage: int, emit: Say) -> None:
+    """On the real robot: say how to pose it for ``stage`` and wait for Enter (when someone is at the terminal)."""
+    emit(f"stage {stage} on the real robot: {REAL_ROBOT_SETUP[stage]}")
+    if sys.stdin.isatty():
+        input("press Enter when the robot is ready (Ctrl-C to stop) ")
+
+
+def write_report_safely(run: Path, emit: Say) -> Path | None:
+    """Write ``report.html``; a report problem is printed, never hides the run's own result."""
+    try:
+        from bhr_ws.report import write_report
+
+        return write_report(run)
+    except KeyboardInterrupt:
+        emit("report not written (interrupted); `python -m bhr_ws.report RUN` writes it")
+    except Exception as exc:  # the run's files are kept whatever the report does
+        emit(f"report not written: {type(exc).__name__}: {exc}")
+        traceback.print_exc(file=sys.stderr)
+    return None
