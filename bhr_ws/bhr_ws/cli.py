@@ -25,6 +25,7 @@ from pathlib import Path
 
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bag_cli import add_bag_parser
+from bhr_ws.imitate import add_imitate_parser
 
 
 def _stage(text: str) -> int:
@@ -153,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_bag_parser(sub)
     add_dtw_parser(sub)
+    add_imitate_parser(sub)
     return parser
 
 

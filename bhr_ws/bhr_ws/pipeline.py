@@ -142,13 +142,17 @@ class RunRecord:
     def __init__(self, run: Path, options: DemoOptions, argv: list[str]) -> None:
         self.path = run / "run.json"
         previous = self._read()
+        now = datetime.now().isoformat(timespec="seconds")
+        command = "bhr " + " ".join(argv)
+        # A later `--stage N` into the same folder continues the run: its record keeps the earlier stages.
         self.data: dict[str, Any] = {
-            "command": "bhr " + " ".join(argv),
-            "started": datetime.now().isoformat(timespec="seconds"),
+            "command": command,
+            "started": previous.get("started", now),
             "seed": options.seed,
             "quick": options.quick,
             "robot": options.robot,
             "plan": asdict(options.plan),
+            "invocations": [*previous.get("invocations", []), {"command": command, "started": now}],
             "stages": previous.get("stages", {}),
         }
         for stage in STAGES:
@@ -162,14 +166,21 @@ class RunRecord:
             return {}
 
     def stage(self, stage: int, status: str, wall_s: float | None = None, message: str = "", **details: Any) -> None:
-        entry = {"status": status, "wall_s": None if wall_s is None else round(wall_s, 1), "message": message}
+        entry = {
+            "status": status,
+            "wall_s": None if wall_s is None else round(wall_s, 1),
+            "message": message,
+            "command": self.data["command"],
+        }
         if details:
             entry["details"] = details
         self.data["stages"][str(stage)] = entry
         self.write()
 
-    def finish(self, wall_s: float) -> None:
-        self.data["wall_s"] = round(wall_s, 1)
+    def finish(self) -> None:
+        """Total wall time = the sum over the stages that ran (in this or an earlier invocation)."""
+        walls = [e["wall_s"] for e in self.data["stages"].values() if e.get("wall_s") is not None]
+        self.data["wall_s"] = round(sum(walls), 1)
         self.write()
 
     def write(self) -> None:
@@ -536,7 +547,7 @@ def run_demo(options: DemoOptions, argv: list[str], emit: Say = say) -> int:
         wall = time.monotonic() - t0
         record.stage(stage, "done", wall, "", **details)
         emit(f"stage {stage} done in {wall:.0f} s")
-    record.finish(time.monotonic() - started)
+    record.finish()
     report = write_report_safely(run, emit)
     walls = ", ".join(
         f"stage {s} {e['status']}" + (f" {e['wall_s']:.0f} s" if e.get("wall_s") is not None else "")

@@ -1,0 +1,172 @@
+"""``bhr demo --quick`` end to end, as a new user runs it, and its outputs checked against the simulated world.
+
+One quick demo (all three stages through the node graph, about 3 minutes on the 2-core machine) is run once for
+the module; the checks read its run folder:
+- stage 1: the body schema equals the simulated wiring (arms {1, 3, 5} and {2, 4, 6});
+- stage 2: the learned limits, the PONNET files, and the inverse through the world within the stage 2 bound;
+- stage 3: the DTW matrix of robot vs human motions has each diagonal entry the smallest of its row and column;
+- the report exists and every image it shows is in the run folder; run.json says every stage finished.
+A second test interrupts a demo with SIGINT (Ctrl-C) during stage 1 and checks that every child is gone, the bag
+was finalised, and the run folder says what is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bhr_ws.graph import DomainLease, ros_environment
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(900)]
+
+BHR = str(Path(sys.executable).parent / "bhr")
+
+
+def demo_env(tmp: Path, lease: DomainLease) -> dict[str, str]:
+    return ros_environment(lease.domain_id, tmp / "log")
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("demo")
+    run = tmp / "run"
+    lease = DomainLease()
+    try:
+        started = time.monotonic()
+        result = subprocess.run(
+            [BHR, "demo", "--quick", "--out", str(run)],
+            env=demo_env(tmp, lease),
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+        wall = time.monotonic() - started
+    finally:
+        lease.release()
+    print(result.stdout[-4000:])
+    print(f"quick demo wall time {wall:.0f} s")
+    assert result.returncode == 0, result.stdout[-6000:] + result.stderr[-4000:]
+    return run, result
+
+
+def test_every_stage_finished_and_said_so(quick_run):
+    run, result = quick_run
+    record = json.loads((run / "run.json").read_text())
+    assert {s: e["status"] for s, e in record["stages"].items()} == {"1": "done", "2": "done", "3": "done"}
+    for stage in ("1", "2", "3"):
+        assert record["stages"][stage]["wall_s"] > 0
+    for line in ("== stage 1/3", "== stage 2/3", "== stage 3/3", "trial 1/", "pose 1/", "report: "):
+        assert line in result.stdout, line
+    for bag in ("babbling", "exploration", "imitation"):
+        assert (run / "bags" / bag / "metadata.yaml").is_file(), bag
+
+
+def test_the_body_schema_matches_the_simulated_wiring(quick_run):
+    from bhr_learning.stage1 import read_body_schema
+
+    run, _ = quick_run
+    schema = read_body_schema(run / "body_schema.yaml")
+    assert sorted(sorted(int(m) for m in limb) for limb in schema["limbs"]) == [[1, 3, 5], [2, 4, 6]]
+    for figure in ("figure14", "figure28", "figure29", "figure32", "figure33", "figure34"):
+        assert (run / "stage1_sweep" / f"{figure}.png").is_file(), figure
+
+
+def test_ponnet_reaches_its_targets_through_the_world(quick_run):
+    from bhr_learning.exploration import read_limits
+    from bhr_ws.world_check import REPROJECTION_BOUND_PX
+
+    run, _ = quick_run
+    limits = read_limits(run / "limits.yaml")
+    assert {j.name for j in limits.joints if "stop" in (j.source("min"), j.source("max"))}, "no stop found"
+    for name in ("ponnet_forward.json", "ponnet_inverse.json", "limit_points.yaml", "stage2_summary.json"):
+        assert (run / name).is_file(), name
+    check = json.loads((run / "stage2_check.json").read_text())
+    stats = check["reprojection_px"]
+    print(f"re-projection error median {stats['median']:.1f} px, p95 {stats['p95']:.1f} px")
+    assert stats["missing"] <= 0.2 * (stats["n"] + stats["missing"])
+    assert stats["median"] < REPROJECTION_BOUND_PX["median"] and stats["p95"] < REPROJECTION_BOUND_PX["p95"]
+
+
+def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
+    run, _ = quick_run
+    table = json.loads((run / "dtw.json").read_text())
+    matrix = np.array(table["matrix"])
+    print(np.round(matrix, 2))
+    assert matrix.shape == (4, 4)
+    for i in range(4):
+        assert np.argmin(matrix[i]) == i and np.argmin(matrix[:, i]) == i, np.round(matrix, 2)
+    assert (run / "dtw.csv").is_file()
+    for figure in ("figure35", "figure36", "figure37"):
+        assert (run / f"{figure}.png").is_file(), figure
+
+
+def test_the_report_shows_every_figure(quick_run):
+    run, _ = quick_run
+    html = (run / "report.html").read_text()
+    images = re.findall(r'<img[^>]+src="([^"]+)"', html)
+    assert images, "the report shows no figure"
+    for src in images:
+        assert (run / src).is_file(), src
+    for figure in ("14", "28", "29", "31", "32", "33", "34", "35", "36", "37"):
+        assert f"Figure {figure}" in html, figure
+    for table in ("Table 1", "Table 2", "Table 3"):
+        assert table in html, table
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is gone for every purpose here (its parent, the demo, has exited).
+    stat = Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().split()[2] != "Z"
+
+
+def test_ctrl_c_stops_every_child_and_keeps_what_was_recorded(tmp_path):
+    from bhr_learning.bags import open_bag
+
+    run = tmp_path / "run"
+    lease = DomainLease()
+    try:
+        with open(tmp_path / "demo.log", "w") as log:
+            demo = subprocess.Popen(
+                [BHR, "demo", "--quick", "--out", str(run)],
+                env=demo_env(tmp_path, lease),
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+            deadline = time.monotonic() + 180
+            while "trial 3/" not in (tmp_path / "demo.log").read_text():
+                assert demo.poll() is None, (tmp_path / "demo.log").read_text()[-3000:]
+                assert time.monotonic() < deadline, "the demo never reached babbling trial 3"
+                time.sleep(0.2)
+            demo.send_signal(signal.SIGINT)
+            code = demo.wait(timeout=90)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+        lease.release()
+    output = (tmp_path / "demo.log").read_text()
+    assert code == 130, output[-3000:]
+    assert "interrupted" in output and "Traceback" not in output, output[-3000:]
+    pids = [int(line.split()[0]) for line in (run / "processes" / "stage1" / "pids.txt").read_text().splitlines()]
+    assert pids and not [p for p in pids if _alive(p)], "children outlived the demo"
+    record = json.loads((run / "run.json").read_text())
+    assert record["stages"]["1"]["status"] == "interrupted"
+    assert record["stages"]["2"]["status"] == "not run" and record["stages"]["3"]["status"] == "not run"
+    with open_bag(run / "bags" / "babbling") as bag:  # finalised: metadata and a readable MCAP
+        trials = [msg.data for _, msg in bag.decoded(["/babble/trial"])]
+    assert trials[:2] == [0, 1], trials
+    report = (run / "report.html").read_text()
+    assert "interrupted" in report
