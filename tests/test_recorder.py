@@ -26,6 +26,7 @@ from visualization_msgs.msg import ImageMarker
 from bhr_learning.bags import BagWriter, open_bag, topic_spec
 from bhr_learning.datasets import Alignment, babbling_dataset, exploration_dataset
 from bhr_ws.graph import GraphError, find_executable
+from bhr_ws.testing import needs_executables
 
 pytestmark = pytest.mark.integration
 
@@ -292,18 +293,8 @@ def test_play_errors_are_clear(ros_graph, tmp_path):
 SIM_EXECUTABLES = ("dynamixel_driver", "camera", "egomotion")
 
 
-def _missing_executables() -> list[str]:
-    missing = []
-    for name in SIM_EXECUTABLES:
-        try:
-            find_executable(name)
-        except GraphError:
-            missing.append(name)
-    return missing
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(bool(_missing_executables()), reason=f"needs executables {_missing_executables()} (run make setup)")
+@needs_executables(*SIM_EXECUTABLES)
 def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path):
     """Record driver + simulated camera + egomotion while the arms move; replay the images into a fresh
     egomotion node; its fixation trajectory matches the live one frame by frame (by image stamp).

@@ -37,8 +37,8 @@ from visualization_msgs.msg import ImageMarker
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import load_sim_config
-from bhr_ws.graph import GraphError, find_executable
 from bhr_ws.pipeline import wait_output
+from bhr_ws.testing import needs_executables
 from bhr_ws.world_check import observe_pose, stamp_s
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -48,16 +48,6 @@ NAMES = ROBOT.joint_names
 EXECUTABLES = ("dynamixel_driver", "camera", "marker_tracker", "recorder", "explorer")
 TOLERANCE_DEG = 2.0
 TARGETS = 30
-
-
-def _missing() -> list[str]:
-    missing = []
-    for name in EXECUTABLES:
-        try:
-            find_executable(name)
-        except GraphError:
-            missing.append(name)
-    return missing
 
 
 def joint_state_gaps(bag, limits) -> dict[str, float]:
@@ -104,7 +94,7 @@ def check_pushes(driver_log: str, limits, bag, max_push_s: float) -> None:
     print(f"simulated overload alarms: {len(overloads)} {sorted(overloads)}")
 
 
-@pytest.mark.skipif(bool(_missing()), reason=f"needs executables {_missing()} (run make setup)")
+@needs_executables(*EXECUTABLES)
 def test_explore_learn_limits_and_check_the_inverse_through_the_world(ros_graph, tmp_path):
     from bhr_learning.exploration import read_limits
     from bhr_learning.ponnet import Ponnet, cycle_error
@@ -213,7 +203,7 @@ def test_explore_learn_limits_and_check_the_inverse_through_the_world(ros_graph,
     assert world["median"] < 0.1 * spread["median"], (world, spread)
 
 
-@pytest.mark.skipif(bool(_missing()), reason=f"needs executables {_missing()} (run make setup)")
+@needs_executables(*EXECUTABLES)
 def test_explorer_start_problems_are_one_clear_line(ros_graph, tmp_path):
     bad = ros_graph.start("explorer", {"debounce_s": 0.5, "max_push_s": 0.2, "out": str(tmp_path)})
     few = ros_graph.start("explorer", {"poses": 5, "out": str(tmp_path)}, name="explorer_few")
