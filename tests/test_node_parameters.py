@@ -27,6 +27,9 @@ NODES = [
     ("learner", "learner", {}),
     # Without a driver the explorer gives up after start_timeout_s: give it longer than the check takes.
     ("explorer", "explorer", {"start_timeout_s": 300.0}),
+    # The imitator needs stage 2's files to start (STAGE2_RUN: the stage2_run fixture's folder) and waits for
+    # joint_states longer than the check takes.
+    ("imitator", "imitator", {"run_dir": "STAGE2_RUN", "start_timeout_s": 300.0}),
 ]
 # Parameters every rclpy node declares for itself.
 BUILTIN = {"use_sim_time", "start_type_description_service"}
@@ -49,7 +52,10 @@ def parameter_value(value):
 
 
 @pytest.mark.parametrize(("executable", "node", "needed"), NODES)
-def test_config_yaml_matches_declared_defaults(ros_graph, executable, node, needed):
+def test_config_yaml_matches_declared_defaults(ros_graph, request, executable, node, needed):
+    if "STAGE2_RUN" in needed.values():
+        run = str(request.getfixturevalue("stage2_run"))
+        needed = {k: run if v == "STAGE2_RUN" else v for k, v in needed.items()}
     config = yaml.safe_load(find_config(f"{executable}.yaml").read_text())[node]["ros__parameters"]
     ros_graph.start(executable, needed)
     listed = ros_graph.probe.call(ListParameters, f"/{node}/list_parameters", ListParameters.Request(), timeout=30)

@@ -3,7 +3,8 @@
 ``ros_graph`` gives each test a :class:`~bhr_ws.graph.NodeGraph` with its own ROS domain, loopback-only
 discovery and a log folder under the test's tmp_path; children are stopped by PID at the end and, when
 the test failed, their stdout/stderr are attached to the report. ``shared_data`` locates the real data
-folder next to the repository and skips with a clear message when it is absent.
+folder next to the repository and skips with a clear message when it is absent. ``stage2_run`` is a run folder
+with quick stage-2 outputs (:func:`write_quick_stage2`), for what stage 3 needs to start.
 """
 
 from __future__ import annotations
@@ -11,15 +12,27 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from bhr_ws.graph import NodeGraph
+from bhr_ws.graph import GraphError, NodeGraph, find_executable
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # Any rclpy context this test process creates must also stay on loopback.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
+
+
+def needs_executables(*names: str) -> pytest.MarkDecorator:
+    """Skip a test, naming what is missing, unless every node executable is installed (``make setup``)."""
+    missing = []
+    for name in names:
+        try:
+            find_executable(name)
+        except GraphError:
+            missing.append(name)
+    return pytest.mark.skipif(bool(missing), reason=f"needs executables {missing} (run make setup)")
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -56,3 +69,67 @@ def shared_data() -> Path:
         if candidate.is_dir():
             return candidate
     pytest.skip(f"real test data not found (looked in {', '.join(map(str, candidates))})")
+
+
+def write_quick_stage2(run: Path, rows: int = 400, epochs: int = 300, seed: int = 0) -> None:
+    """The stage-2 files stage 3 reads, from the renderer's truth instead of an exploration bag.
+
+    ``limits.yaml`` holds the simulated body's stops as the explorer would learn them (a stop inside a software
+    limit becomes that side), and the poses are drawn inside those limits, as the explorer's would be.
+    """
+    import dataclasses
+    import math
+
+    from bhr_driver.robot_model import RobotDescription
+    from bhr_driver.sim.chain import load_sim_config
+    from bhr_learning.exploration import (
+        LearnedLimits,
+        StopEvidence,
+        robot_limit_points,
+        write_limit_points,
+        write_limits,
+    )
+    from bhr_learning.ponnet import FEATURES, TrainConfig, fit_both, simulated_exploration
+
+    robot = RobotDescription.load()
+    limits = LearnedLimits.from_software(
+        robot.joint_names, [j.min for j in robot.joints], [j.max for j in robot.joints], robot=robot.name
+    )
+    for servo in load_sim_config(None).servos:
+        joint = limits.joint(servo.joint)
+        low, high = (math.radians(v) for v in servo.stops_deg)
+        if low > joint.software[0]:
+            limits.record_stop(servo.joint, "min", StopEvidence(low, -0.9, 0.0, 0.1))
+        if high < joint.software[1]:
+            limits.record_stop(servo.joint, "max", StopEvidence(high, 0.9, 0.0, 0.1))
+    write_limits(limits, run / "limits.yaml")
+    lower, upper = limits.explore_bounds()
+    inside = dataclasses.replace(
+        robot,
+        joints=tuple(
+            dataclasses.replace(j, min=float(lo), max=float(hi))
+            for j, lo, hi in zip(robot.joints, lower, upper, strict=True)
+        ),
+    )
+    joints, markers, names = simulated_exploration(rows, seed=seed, robot=inside)
+    forward, inverse, _ = fit_both(joints, markers, names, TrainConfig(hidden=100, epochs=epochs, seed=seed))
+    forward.save(run / "ponnet_forward")
+    inverse.save(run / "ponnet_inverse")
+    write_limit_points(robot_limit_points(markers[:, :3], markers[:, 3:]), run / "limit_points.yaml", source="test")
+    held_out = np.random.default_rng(seed).permutation(rows)[: rows // 5]
+    np.savetxt(
+        run / "ponnet_validation.csv",
+        np.hstack([joints[held_out], markers[held_out]]),
+        delimiter=",",
+        header=",".join([*names, *FEATURES]),
+        comments="",
+        fmt="%.6f",
+    )
+
+
+@pytest.fixture(scope="session")
+def stage2_run(tmp_path_factory) -> Path:
+    """A run folder with quick stage-2 outputs (a few seconds, once per session)."""
+    run = tmp_path_factory.mktemp("stage2_run")
+    write_quick_stage2(run)
+    return run

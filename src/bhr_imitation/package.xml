@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bhr_driver</exec_depend>
+  <exec_depend>bhr_learning</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- From PyPI (no rosdep key), pinned in bhr_ws/requirements.txt: dtaidistance (exact DTW in C). -->
