@@ -80,6 +80,54 @@ def test_the_body_schema_matches_the_simulated_wiring(quick_run):
         assert (run / "stage1_sweep" / f"{figure}.png").is_file(), figure
 
 
+def test_the_learned_limits_are_the_simulated_stops(quick_run):
+    from test_stage2_pipeline import check_learned_limits
+
+    run, _ = quick_run
+    driver_log = (run / "processes" / "stage2" / "dynamixel_driver.stderr.log").read_text()
+    check_learned_limits(run, driver_log, run / "bags" / "exploration")
+
+
+def test_the_learner_cli_learns_what_the_node_learned(quick_run, tmp_path):
+    from bhr_learning.stage1 import read_body_schema
+
+    run, _ = quick_run
+    learner = str(Path(sys.executable).parent / "learner")
+    cli = subprocess.run(
+        [learner, "stage1", "--bag", str(run / "bags" / "babbling"), "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert cli.returncode == 0, cli.stderr
+    schemas = [read_body_schema(folder / "body_schema.yaml") for folder in (run, tmp_path)]
+    for schema in schemas:
+        schema["evidence"].pop("seconds")  # the one entry that differs between identical runs
+    assert schemas[0] == schemas[1], "the learner node and the CLI learned different schemas from one bag and seed"
+
+
+def test_the_learner_node_answers_while_it_trains(quick_run, ros_graph, tmp_path):
+    from std_srvs.srv import Trigger
+
+    run, _ = quick_run
+    node = ros_graph.start("learner", {"bag": str(run / "bags" / "babbling"), "stage": 1, "out": str(tmp_path)})
+    probe = ros_graph.probe
+    status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=30)
+    assert not status.success and status.message.startswith("idle")
+    started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=10)
+    assert started.success, started.message
+    again = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=10)
+    assert not again.success and "already running" in again.message
+    deadline = time.monotonic() + 180
+    while (status := probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=10)).message.startswith(
+        "running"
+    ):
+        assert time.monotonic() < deadline, status.message
+        time.sleep(0.5)
+    assert status.success and status.message.startswith("succeeded: Body schema"), status.message
+    assert "training succeeded" in node.stderr()
+
+
 def test_ponnet_reaches_its_targets_through_the_world(quick_run):
     from bhr_learning.exploration import read_limits
     from bhr_ws.world_check import REPROJECTION_BOUND_PX

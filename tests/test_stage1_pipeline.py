@@ -4,8 +4,9 @@ The babbler is first checked alone, against a probe standing in for the driver (
 smooth, trial boundaries, exit 0). Then the whole graph runs faster than real time under sim time
 (``dynamixel_driver port:=sim real_time_factor:=2 publish_clock:=true``, every other node ``use_sim_time``),
 the recorder keeps ``joint_states``, ``egomotion/fixation`` and ``babble/trial``, and ``learner stage1`` turns
-the bag into ``body_schema.yaml``; the learner node's ``~/train`` / ``~/status`` services are run on the same
-bag. The slow variant repeats the session with the servo ids permuted in the simulated world.
+the bag into ``body_schema.yaml``, on a robot whose servo ids are permuted in the simulated world: the schema
+must follow the wiring. The default wiring runs in the quick demo (tests/test_demo.py), which also checks the
+learner node's services and that the node and the CLI learn the same schema.
 
 Real time factor 2 (not 4): on the shared 2-core machine, at 4x the driver's bus cycles and the camera's
 renders fall behind (joint_states gaps of 0.5 s of sim time were measured) and a quarter of the rows lose
@@ -15,7 +16,6 @@ their data; at 2x about 4 % do.
 from __future__ import annotations
 
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,6 @@ import yaml
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32
-from std_srvs.srv import Trigger
 
 from bhr_driver.robot_model import RobotDescription, find_config
 from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
@@ -178,43 +177,6 @@ def learned_and_true_limbs(out: Path, sim_config: Path | None) -> tuple[list[lis
     assert schema["readout"] == "curvature"  # the independent design makes the sign-free readout applicable
     truth, _ = truth_limbs_from_sim(load_sim_config(str(sim_config) if sim_config else None), ROBOT)
     return found, sorted(sorted(limb) for limb in truth)
-
-
-def test_stage1_on_the_simulated_robot(ros_graph, tmp_path):
-    bag = babbling_session(ros_graph, tmp_path / "babbling")
-    check_recording(bag, TRIALS)
-    run = learn(bag, tmp_path / "stage1")
-    assert "[learner] stage 1: learning the body schema" in run.stdout and "Body schema:" in run.stdout
-    found, truth = learned_and_true_limbs(tmp_path / "stage1", None)
-
-    # The learner node on the same bag: ~/train answers at once, ~/status follows the job to its result.
-    node = ros_graph.start("learner", {"bag": str(bag), "stage": 1, "out": str(tmp_path / "node")})
-    probe = ros_graph.probe
-    status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=30)
-    assert not status.success and status.message.startswith("idle")
-    started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=10)
-    assert started.success, started.message
-    again = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=10)
-    assert not again.success and "already running" in again.message
-    deadline = time.monotonic() + 180
-    while True:
-        status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=10)
-        if not status.message.startswith("running"):
-            break
-        assert time.monotonic() < deadline, status.message
-        time.sleep(0.5)
-    assert status.success and status.message.startswith("succeeded: Body schema"), status.message
-    schemas = [yaml.safe_load((tmp_path / run / "body_schema.yaml").read_text()) for run in ("node", "stage1")]
-    for schema in schemas:
-        schema["evidence"].pop("seconds")  # the one entry that differs between identical runs
-    assert schemas[0] == schemas[1], "the node and the CLI learned different schemas from one bag and seed"
-    assert "training succeeded" in node.stderr()
-
-    # The science, last: on a live 10-trial session on the loaded 2-core machine the curvature readout found
-    # the arms in 9 of 10 runs measured here (default and permuted wiring); a miss is reported as XFAIL, not
-    # hidden (the slow test below babbles 20 trials and must find them).
-    if found != truth:
-        pytest.xfail(f"learned limbs {found}, simulated wiring {truth} (short live session)\n{run.stdout}")
 
 
 @pytest.mark.slow

@@ -78,6 +78,9 @@ FULL = Plan(
     epochs=1000,
     check_targets=20,
 )
+# Stage 2 is the same size in both: with 14 poses (235 frames seeing both hands) stage 3's push and pull targets
+# lay a median 45 px from anywhere the robot had seen its hand and Table 3 failed; 30 poses (~590 frames) cover
+# them within 5-7 px.
 QUICK = Plan(
     trials=16,
     steps=40,
@@ -85,8 +88,8 @@ QUICK = Plan(
     sweep_restarts=3,
     sweep_grids=((5, 5), (7, 7)),
     lvqs_example_epochs=200,
-    poses=14,
-    epochs=400,
+    poses=30,
+    epochs=1000,
     check_targets=10,
 )
 
