@@ -22,7 +22,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from bhr_driver import ax12
-from bhr_driver.bus import BusError, NoReply, ServoBus
+from bhr_driver.bus import BusError, CorruptReply, NoReply, ServoBus
 from bhr_driver.node_utils import StartupError, descriptor, run_node
 from bhr_driver.protocol import ErrorBit, error_names
 from bhr_driver.robot_model import JointSpec, RobotDescription
@@ -113,10 +113,7 @@ class ServoChain:
         DriverError
             Listing every configured id that did not answer, or a servo that cannot be driven.
         """
-        missing = []
-        for servo in self.servos:
-            if not any(self.bus.ping(servo.joint.servo_id) for _ in range(self.settings.startup_ping_attempts)):
-                missing.append(servo.joint.servo_id)
+        missing = [s.joint.servo_id for s in self.servos if not self._answers_ping(s.joint.servo_id)]
         if missing:
             names = ", ".join(f"{self.by_id(i).joint.name} (id {i})" for i in missing)
             raise DriverError(
@@ -126,6 +123,21 @@ class ServoChain:
         for servo in self.servos:
             self._init_servo(servo)
         self._enable_torque([s for s in self.servos if s.online])
+
+    def _answers_ping(self, servo_id: int) -> bool:
+        """True once ``servo_id`` answers one of ``startup_ping_attempts`` pings.
+
+        A garbled reply, or a valid one from another id (the late answer to the previous servo's ping on a
+        slow host: the simulated chain on a loaded machine, a USB adapter holding bytes), is one failed
+        attempt, not a fault: the next ping starts after the transport flushed what was left.
+        """
+        for _ in range(self.settings.startup_ping_attempts):
+            try:
+                if self.bus.ping(servo_id) is not None:
+                    return True
+            except CorruptReply:
+                continue
+        return False
 
     def by_id(self, servo_id: int) -> JointServo:
         return next(s for s in self.servos if s.joint.servo_id == servo_id)

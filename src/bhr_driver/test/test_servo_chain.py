@@ -14,7 +14,7 @@ from itertools import count
 import pytest
 
 from bhr_driver import sim
-from bhr_driver.bus import ServoBus
+from bhr_driver.bus import CorruptReply, ServoBus
 from bhr_driver.driver_node import ChainSettings, DriverError, ServoChain
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import FaultConfig, SimChain, load_sim_config
@@ -55,6 +55,23 @@ def test_start_configures_every_servo_and_switches_torque_on():
     result = chain.cycle()
     assert {s.joint.name for s in result.fresh} == set(ROBOT.joint_names)
     assert all(s.position == 0.0 for s in result.fresh)
+
+
+def test_a_late_reply_from_another_servo_at_start_is_one_failed_ping():
+    """A loaded host answers id 2's ping after its deadline: id 3's ping reads it (WrongId) and asks again."""
+    chain, _ = make_chain()
+    real_ping, late = chain.bus.ping, [True]
+
+    def ping(servo_id):
+        if servo_id == 3 and late:
+            late.pop()
+            raise CorruptReply(3, "servo 3: WrongId: status packet from id 2, expected id 3")
+        return real_ping(servo_id)
+
+    chain.bus.ping = ping
+    chain.start()
+    assert not late, "the late reply was never simulated"
+    assert {s.joint.name for s in chain.cycle().fresh} == set(ROBOT.joint_names)
 
 
 def test_missing_servo_at_start_lists_it():
