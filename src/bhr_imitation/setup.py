@@ -18,6 +18,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         # Executables are added here as the package's nodes land (see DESIGN.md section 3).
-        "console_scripts": [],
+        "console_scripts": [
+            "imitator = bhr_imitation.imitator_node:main",
+        ],
     },
 )

@@ -2,7 +2,7 @@
 
 Each file is parsed (:mod:`bhr_imitation.bvh`), its hands are taken in the actor's view and resampled
 to the control period (:mod:`bhr_imitation.hands`), and every pair is scored by DTW
-(:mod:`bhr_imitation.dtw`). Rows and columns are labelled by file stem. The lead's ``bhr`` command
+(:mod:`bhr_imitation.dtw`). Rows and columns are labelled by file stem. The ``bhr`` command
 mounts this with :func:`add_dtw_parser`; ``python -m bhr_imitation.cli dtw ...`` runs it alone.
 """
 

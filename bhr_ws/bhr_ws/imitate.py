@@ -1,0 +1,273 @@
+"""``bhr imitate FILE...``: stage 3 on the simulated (or real) robot, through the real node graph.
+
+:func:`run_imitation` starts its own :class:`~bhr_ws.graph.NodeGraph`: the robot as the demo starts it
+(:func:`bhr_ws.pipeline.start_robot`: ``ax12_sim`` on a pty + ``dynamixel_driver`` on sim time, or a real port),
+``camera`` (``source:=sim scene:=sit``, or a device), ``marker_tracker``, optionally ``recorder`` into a bag, and the
+``imitator``; relays the imitator's milestones with an ETA, waits with deadlines (failing early when a child
+dies), stops every child on the way out (Ctrl-C included) and returns the parsed ``dtw.json``.
+:func:`start_robot` and :func:`run_imitator` are its two halves, so a test can run two imitations on one graph.
+``bhr`` (bhr_ws.cli) mounts :func:`add_imitate_parser`; ``bhr demo`` stage 3 calls :func:`run_imitation`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+RUNS = REPO_ROOT / "bhr_ws" / "runs"
+#: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
+#: machine renders and tracks 10 Hz at twice real time (stage 2 measured the same).
+CAMERA_RATE_HZ = 10.0
+#: Wall seconds for the imitator to load and plan (torch import, PONNET) before its first line.
+STARTUP_TIMEOUT_S = 180.0
+_MILESTONE = re.compile(r"(motion \d+/\d+ .*|all motions done.*|imitation finished.*)")
+_PLAN = re.compile(r"(\d+) motions: .*?; ([\d.]+) s of commands")
+_ETA = re.compile(r"ETA (\d+) s")
+
+
+class ImitationRunError(RuntimeError):
+    """The imitation did not complete (a child died, a deadline passed, the imitator failed); the message says why."""
+
+
+def start_robot(
+    graph: NodeGraph,
+    *,
+    robot: str = "sim",
+    rtf: float = 2.0,
+    port: str = "/dev/ttyUSB0",
+    camera: str = "0",
+    bag: Path | None = None,
+) -> list[NodeProcess]:
+    """Start the driver, camera, marker tracker (and recorder into ``bag``) in ``graph``."""
+    from bhr_ws.pipeline import start_robot as start_driver_and_camera
+
+    clock = start_driver_and_camera(
+        graph, robot=robot, rtf=rtf, port=port, camera=camera, scene="sit", rate_hz=CAMERA_RATE_HZ
+    )
+    children = list(graph.children)
+    children.append(graph.start("marker_tracker", clock))
+    if bag is not None:
+        topics = ["joint_states", "joint_commands", "markers", "imitation/motion"]
+        children.append(graph.start("recorder", {"output": str(bag), "topics": topics, **clock}))
+    return children
+
+
+def _lines_after(proc: NodeProcess, seen: int) -> tuple[list[str], int]:
+    text = proc.stderr() + proc.stdout()
+    lines = text.splitlines()
+    return lines[seen:], len(lines)
+
+
+def run_imitator(
+    graph: NodeGraph,
+    run_dir: Path,
+    bvh_files: Sequence[Path],
+    *,
+    out: Path,
+    seed: int = 0,
+    rtf: float = 2.0,
+    say: Callable[[str], None] = print,
+    sim_time: bool = True,
+    scale: str = "cm",
+    name: str | None = None,
+    params: dict[str, Any] | None = None,
+) -> dict:
+    """Run one ``imitator`` in a graph whose robot is up; returns the parsed ``dtw.json``.
+
+    Raises
+    ------
+    ImitationRunError
+        The imitator exited non-zero (its error line is in the message), a child died, or a deadline passed.
+    """
+    values = {
+        "bvh_files": [str(f) for f in bvh_files] or [""],
+        "run_dir": str(run_dir),
+        "out": str(out),
+        "seed": int(seed),
+        "scale": scale,
+        **({"use_sim_time": True} if sim_time else {}),
+        **(params or {}),
+    }
+    # The imitator must not start before the driver, or it waits on its start timeout: it waits itself.
+    imitator = graph.start("imitator", values, name=name)
+    others = [c for c in graph.children if c is not imitator and c.returncode is None]
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    seen = 0
+    speed = rtf if sim_time else 1.0
+    while imitator.alive():
+        lines, seen = _lines_after(imitator, seen)
+        for line in lines:
+            plan = _PLAN.search(line)
+            if plan:
+                motions, seconds = int(plan.group(1)), float(plan.group(2))
+                # Commands, an approach and settle per motion (generous), then the figures: all in node-clock s.
+                budget = (seconds + motions * 8.0) / speed
+                deadline = time.monotonic() + 3.0 * budget + 60.0
+                say(f"imitator: {motions} motions, about {budget:.0f} s")
+            milestone = _MILESTONE.search(line)
+            if milestone:
+                text = milestone.group(1)
+                eta = _ETA.search(text)
+                suffix = f" (about {int(eta.group(1)) / speed:.0f} s left)" if eta else ""
+                say(f"imitator: {_ETA.sub('', text).rstrip('; ')}{suffix}")
+        for child in others:
+            if not child.alive():
+                raise ImitationRunError(
+                    f"{child.name} exited with {child.popen.returncode} during the imitation:\n{child.stderr()[-2000:]}"
+                )
+        if time.monotonic() > deadline:
+            imitator.stop()
+            raise ImitationRunError(f"the imitator did not finish in time:\n{imitator.stderr()[-2000:]}")
+        time.sleep(0.1)
+    code = imitator.popen.wait()
+    imitator.returncode = code
+    if code != 0:
+        errors = [line for line in imitator.stderr().splitlines() if "imitator" in line or "ERROR" in line]
+        detail = errors[-1] if errors else imitator.stderr()[-2000:]
+        raise ImitationRunError(f"the imitator exited with {code}: {detail}")
+    report_path = Path(out) / "dtw.json"
+    try:
+        return json.loads(report_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ImitationRunError(f"the imitator exited 0 but {report_path} is unreadable ({exc})") from None
+
+
+def run_imitation(
+    run_dir: Path,
+    bvh_files: list[Path],
+    *,
+    out: Path | None = None,
+    seed: int = 0,
+    rtf: float = 2.0,
+    say: Callable[[str], None] = print,
+    robot: str = "sim",
+    port: str = "/dev/ttyUSB0",
+    camera: str = "0",
+    bag: Path | None = None,
+    graph_logs: Path | None = None,
+) -> dict:
+    """Imitate BVH files (none: the four generated demonstrations) on the robot; returns the parsed dtw.json.
+
+    Parameters
+    ----------
+    run_dir
+        Run folder with the stage-2 outputs.
+    bvh_files
+        Demonstrations; an empty list lets the imitator generate push, pull, lift-left and lift-right.
+    out
+        Where the results go (default ``run_dir / "imitation"``).
+    seed, rtf
+        Seed of the generated demonstrations; real-time factor of the simulated robot.
+    say
+        Receives one line per milestone.
+    robot, port, camera
+        ``"sim"``, or ``"real"`` with the servo bus ``port`` and the camera device.
+    bag
+        Record joint_states, joint_commands, markers and imitation/motion into this bag folder.
+    graph_logs
+        Folder for the node processes' logs (default ``out / "processes"``).
+
+    Raises
+    ------
+    ImitationRunError
+        See :func:`run_imitator`.
+    """
+    out = Path(out) if out is not None else Path(run_dir) / "imitation"
+    sim = robot == "sim"
+    with NodeGraph(Path(graph_logs) if graph_logs else out / "processes") as graph:
+        say(f"starting the robot ({'simulated, RTF ' + str(rtf) if sim else port}) in ROS domain {graph.domain_id}")
+        start_robot(graph, robot=robot, rtf=rtf, port=port, camera=camera, bag=bag)
+        try:
+            return run_imitator(graph, Path(run_dir), bvh_files, out=out, seed=seed, rtf=rtf, say=say, sim_time=sim)
+        except GraphError as exc:
+            raise ImitationRunError(str(exc)) from None
+
+
+def newest_run(runs: Path = RUNS) -> Path | None:
+    """The newest folder under ``runs`` that holds ``ponnet_inverse.json`` (None when there is none)."""
+    candidates = [p.parent for p in runs.glob("*/ponnet_inverse.json")] if runs.is_dir() else []
+    return max(candidates, key=lambda p: (p / "ponnet_inverse.json").stat().st_mtime, default=None)
+
+
+def add_imitate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``imitate`` to a ``bhr`` argument parser; it sets ``func`` to :func:`cmd_imitate`."""
+    parser = subparsers.add_parser(
+        "imitate",
+        help="imitate BVH files on the simulated robot and print the robot-vs-human DTW matrix",
+        description="Run stage 3: retarget the BVH demonstrations into the robot's view, execute them on the "
+        "simulated robot through the node graph, and print the DTW matrix (robot rows, human columns).",
+    )
+    parser.add_argument("files", nargs="*", metavar="FILE", help="BVH files (none: generate the four standard ones)")
+    parser.add_argument("--run", metavar="DIR", help="run folder with stage 2's outputs (default: the newest)")
+    parser.add_argument("--out", metavar="DIR", help="results folder (default RUN/imitation)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the generated demonstrations")
+    parser.add_argument("--rtf", type=float, default=2.0, help="real-time factor of the simulated robot")
+    parser.set_defaults(func=cmd_imitate)
+    return parser
+
+
+def _say(text: str) -> None:
+    print(f"[bhr {time.strftime('%H:%M:%S')}] {text}", flush=True)
+
+
+def cmd_imitate(args: argparse.Namespace) -> int:
+    """Run ``bhr imitate``; returns the exit code."""
+    from bhr_imitation.cli import format_matrix
+
+    run = Path(args.run) if args.run else newest_run()
+    if run is None:
+        print(
+            f"bhr imitate: no run folder with stage 2's outputs under {RUNS}; run `bhr demo --stage 2` first",
+            file=sys.stderr,
+        )
+        return 1
+    if not args.rtf > 0:
+        print(f"bhr imitate: --rtf must be positive, got {args.rtf}", file=sys.stderr)
+        return 1
+    files = [Path(f).resolve() for f in args.files]
+    try:
+        report = run_imitation(
+            run, files, out=Path(args.out) if args.out else None, seed=args.seed, rtf=args.rtf, say=_say
+        )
+    except ImitationRunError as exc:
+        print(f"bhr imitate: {exc}", file=sys.stderr)
+        return 1
+    print(f"DTW (Euclidean local cost / path length K), robot (rows) vs human (columns), {report['scope']} z-score")
+    print(format_matrix(report["labels"], np.array(report["matrix"])))
+    study = STUDY_LINE.format(**{k.replace("-", "_"): v for k, v in report["study_table3"]["diagonal"].items()})
+    print(f"{study}; every diagonal the minimum of its row and column here: {report['every_diagonal_is_minimum']}")
+    print(f"results in {Path(report['files']['json']).parent}")
+    return 0
+
+
+STUDY_LINE = (
+    "the study's Table 3: diagonal push {push} / pull {pull} / lift-left {lift_left} / lift-right {lift_right}, "
+    "off-diagonal 3.28..9.12"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry point (``python -m bhr_ws.imitate FILE...``)."""
+    parser = argparse.ArgumentParser(prog="bhr")
+    add_imitate_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        _say("interrupted; every child process was stopped")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,20 @@
+# Parameters of the imitator node (bhr_imitation, stage 3): BVH demonstrations retargeted into the robot's view,
+# sent as joint_commands, the executed marker trajectory scored by DTW (the study's Table 3) into <out>.
+imitator:
+  ros__parameters:
+    bvh_files: [""]             # BVH files to imitate; [""] = generate push, pull, lift-left, lift-right into <out>/demonstrations
+    run_dir: ""                 # stage-2 outputs (ponnet_*, limit_points.yaml, limits.yaml); "" = $BHR_RUN_DIR, else cwd
+    out: ""                     # dtw.csv, dtw.json, trajectory_<label>.csv, figure35-37.png; "" = run_dir
+    scale: cm                   # metres per BVH unit, or m, cm, mm, inch, cmu (only the affine map sees it)
+    seed: 0                     # seed of the generated demonstrations
+    period_s: 0.125             # control period: one joint command per period (the study: 125 ms)
+    settle_s: 1.0               # rest at each motion's first pose before it starts
+    max_speed: 1.5              # rad/s peak joint speed of the approach to each first pose
+    marker_tolerance_s: 0.1     # largest distance between a step and the camera frame sampled for it
+    size_map: range             # human -> robot size: range (size ranges matched) or limit_points (fit on the 8)
+    dtw_scope: pooled           # z-score statistics pooled over all series, or per series
+    refine_steps: 200           # refinement of PONNET's inverse through its forward model; 0 = the plain inverse
+    decouple_arms: true         # each hand's target moves only its own limb (body_schema.yaml, else the robot's arms)
+    robot_description: ""       # "" = config/robot.yaml (arms; software limits when the run has no limits.yaml)
+    start_timeout_s: 30.0       # wall seconds to wait for joint_states, markers and subscribers
+    wait_subscribers: 1         # joint_commands subscribers (the driver) to wait for before moving

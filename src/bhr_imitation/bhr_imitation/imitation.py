@@ -1,0 +1,1161 @@
+"""Stage 3 imitation, ROS-free: from stage 2's outputs and BVH files to joint commands, then to Table 3.
+
+The ``imitator`` node (:mod:`bhr_imitation.imitator_node`) is a thin edge around this module:
+
+1. :func:`load_stage2` reads a run folder's stage-2 outputs: PONNET's inverse (``ponnet_inverse.*``, and the
+   forward model ``ponnet_forward.*`` for the refinement below), the robot's 8 limit points
+   (``limit_points.yaml``), the learned joint limits (``limits.yaml``; without it the robot description's
+   software limits) and, when present, ``ponnet_validation.csv`` (observed marker features of held-out
+   exploration frames: a sample of where the robot's hands can be). A missing file is one
+   :class:`ImitationError` naming it and saying to run stage 2 first. With the arms decoupled (default) it
+   also reads stage 1's limbs (``body_schema.yaml``, :func:`read_limbs`) and finds which limb drives which
+   marker (:func:`assign_arms`).
+2. :func:`read_demonstrations` parses each BVH file and takes both hands in the actor's view at the control
+   period (:mod:`bhr_imitation.hands`); any problem is one :class:`ImitationError` naming the file.
+3. :func:`prepare_imitation` takes the human's 8 limit points from ALL demonstrations together (a single lift
+   has one still hand whose extremes coincide), fits the retargeting once
+   (:func:`bhr_imitation.retarget.fit_retargeting`, residual reported) and plans every motion
+   (:func:`bhr_imitation.retarget.plan_imitation`): targets clamped into the workspace (counted), joint angles
+   from the inverse model (clamped to the limits, counted).
+4. :func:`executed_trajectory` turns the timestamped marker observations into the robot's executed trajectory
+   per control step (the nearest frame within a tolerance; steps whose marker was lost are counted and
+   interpolated, never dropped silently), and :func:`score_imitation` builds the Table-3 matrix, robot
+   motions (rows) against human demonstrations (columns), with :func:`bhr_imitation.dtw.dtw_matrix`.
+5. :func:`write_results` writes ``dtw.csv``, ``dtw.json``, ``trajectory_<label>.csv`` per motion and the
+   study's Figures 35-37 (``figure35.png``, ``figure36.png``, ``figure37.png``).
+
+Decisions (measured on the simulated robot; see docs/design.md):
+
+- **What the robot is compared with**: the retargeted targets the robot was asked to reach (the human's hand
+  trajectories mapped into the robot's camera view, smoothed and clamped), not the human's own trajectory in
+  the actor's view. Both sides are then marker features in one frame and one unit (image px), so one
+  normalisation treats them alike, and the score measures how well the robot executed the demonstration it
+  was given; what retargeting itself lost is reported beside it (residual, clamped counts).
+- **Normalisation**: z-scores with one scale per axis pooled over every robot and human series of the matrix
+  (``scope="pooled"``, :mod:`bhr_imitation.dtw`'s default): a still hand stays still next to a moving one, and
+  the normalised trajectories are what Figures 35-37 show. Per-series statistics (``"series"``: shape only)
+  turn a still hand's noise into unit variance; on the simulated robot they failed Table 3 in 3 of 6
+  settings where pooled passed all 6. dtw.json carries both matrices.
+- **Size map**: the 8 limit points are the extremes of x and y, so their sizes say nothing about how near
+  the hands come: fitted on them, a push (whose hands mostly move in depth) maps to an almost constant size
+  (measured gain 0.5 px over the human's whole size range). ``size_map="range"`` (default) maps the human's
+  size range over all demonstrations onto the 5th..95th percentile of the robot's observed sizes
+  (``ponnet_validation.csv``; the limit points' sizes when it is absent); ``"limit_points"`` is the fit on
+  the 8 points. x and y always use the study's affine fit of the 8 limit points.
+- **Workspace**: each hand's bounding box of the observed exploration samples when ``ponnet_validation.csv``
+  exists (else of its 4 limit points, which bound x and y but not the size).
+- **Inverse refinement** (``refine_steps``): PONNET's inverse averages the two elbow branches of an arm
+  (docs: 27-40 px through the world with a quickly trained model), so its joints are refined by gradient
+  steps through PONNET's forward model: the features the forward model predicts for the joints are pulled
+  toward the targets, the joints kept inside the limits (a sigmoid parametrisation) and smooth in time (a
+  penalty on step-to-step change). 0 steps = the study's plain inverse.
+- **Decoupled arms** (``decouple_arms``, default on): PONNET's inverse and forward are fully connected, so one
+  hand's target moved the other arm (real ``bhr demo`` run, lift-right: a constant green target, yet the left
+  elbow swung 1.44 -> 0.92 -> 1.56 rad and hid the left hand for 15 steps), and the refinement pushed joints
+  to where stage 2 never saw the hand. Each hand's target now sets only its own limb's joints: the inverse is
+  evaluated with the other hand's features at their explored mean (the inverse's training mean) and only that
+  limb's outputs are kept; the refinement predicts each hand's features with the other joints held, so a
+  hand's error moves only its limb; joints of no hand's limb are held at the explored mean. The limbs are
+  stage 1's body schema (motor ids -> joints through the robot description's ``servo_id``) when the run
+  folder has ``body_schema.yaml``, else the robot description's arms. Which limb drives which marker is not
+  assumed: :func:`limb_sensitivity` takes PONNET forward's autograd Jacobian (z-scored units) at the explored
+  poses of ``ponnet_validation.csv`` (else 256 poses drawn from the forward model's training statistics),
+  and each marker goes to the limb with the larger RMS effect (one limb largest for both = an error). On the
+  real run the effect was red 2.18 (right limb) vs 1.10 (left), green 0.94 vs 2.33: the learned forward model
+  credits the other arm with about half the own arm's effect, which is why the coupling is cut by structure
+  rather than left for the models to sort out.
+  Measured (offline replay of a real demo run folder: plan, render the commanded poses with the sit renderer,
+  real MarkerTracker, score; margin = smallest off-diagonal of the row and column over the diagonal, - 1):
+  coupled margins -0.09 / 0.06 / -0.18 / 0.09 (push / pull / lift-left / lift-right, fails); decoupled with
+  the explored mean held 0.12 / 0.13 / 0.12 / 0.31 (passes); decoupled but each limb taken from the inverse
+  of the FULL target and the other limb held at those values in the refinement 0.02 / 0.07 / -0.16 / 0.26
+  (fails: lift-left's green error 121 px) - hence the explored mean. The real ``bhr demo --stage 3`` on a copy
+  of that run: diagonal 1.95 / 1.84 / 2.56 / 2.43, margins 0.05 / 0.12 / 0.10 / 0.23, every diagonal the
+  minimum; lost-marker steps fell from 14-17 per hand in push/pull to at most 4.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bhr_imitation.bvh import UNIT_SCALES, BvhError, read_bvh
+from bhr_imitation.dtw import SCOPES, dtw, dtw_matrix, normalise
+from bhr_imitation.hands import DEFAULT_PERIOD_S, HandError, HandTrajectories, hand_trajectories
+from bhr_imitation.retarget import (
+    HandWorkspace,
+    ImitationPlan,
+    RetargetError,
+    Retargeting,
+    fit_linear_1d,
+    fit_retargeting,
+    limit_points,
+    plan_imitation,
+)
+
+__all__ = [
+    "BODY_SCHEMA_FILE",
+    "COLOURS",
+    "FEATURES",
+    "FIGURES",
+    "SIZE_MAPS",
+    "STUDY_TABLE3",
+    "ArmAssignment",
+    "Demonstration",
+    "ExecutedTrajectory",
+    "ImitationError",
+    "ImitationScores",
+    "MarkerLog",
+    "PonnetInverseModel",
+    "Preparation",
+    "Stage2Model",
+    "assign_arms",
+    "command_velocities",
+    "executed_trajectory",
+    "figure_groups",
+    "limb_sensitivity",
+    "load_stage2",
+    "motion_labels",
+    "plot_figures",
+    "prepare_imitation",
+    "read_demonstrations",
+    "read_limbs",
+    "score_imitation",
+    "table3_checks",
+    "write_results",
+]
+
+#: PONNET's feature order: red marker = right hand, green = left hand.
+FEATURES = ("x_red", "y_red", "s_red", "x_green", "y_green", "s_green")
+COLOURS = ("red", "green")
+SIZE_MAPS = ("range", "limit_points")
+#: The study's Figures 35-37 (push, pull, lift) for the four standard motions.
+FIGURES = {"figure35": ("push",), "figure36": ("pull",), "figure37": ("lift-left", "lift-right")}
+#: The study's Table 3: DTW of the robot's motions (rows) against the human's (columns).
+STUDY_TABLE3: dict[str, Any] = {
+    "labels": ["push", "pull", "lift-left", "lift-right"],
+    "diagonal": {"push": 1.22, "pull": 1.60, "lift-left": 1.62, "lift-right": 2.69},
+    "off_diagonal_range": [3.28, 9.12],
+}
+#: Files of a run folder that stage 3 needs (and the forward model when the inverse is refined).
+STAGE2_FILES = ("ponnet_inverse.json", "ponnet_inverse.safetensors", "limit_points.yaml")
+FORWARD_FILES = ("ponnet_forward.json", "ponnet_forward.safetensors")
+#: Stage 1's output: which motors form which limb (used when present; else the robot description's arms).
+BODY_SCHEMA_FILE = "body_schema.yaml"
+#: Joint samples drawn from the forward model's training statistics when ponnet_validation.csv is absent.
+SENSITIVITY_SAMPLES = 256
+#: Percentiles of the robot's observed sizes that the human's size range maps onto (``size_map="range"``).
+SIZE_PERCENTILES = (5.0, 95.0)
+
+
+class ImitationError(RuntimeError):
+    """Stage 3 cannot go on (a missing stage-2 file, a bad BVH file, a marker never seen); one clear message."""
+
+
+# -- stage 2's outputs ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ArmAssignment:
+    """Which joints move which hand: stage 1's limbs, and the marker each of them drives.
+
+    Attributes
+    ----------
+    limbs
+        Joint names of each limb (stage 1's body schema, or the robot description's arms); only joints the
+        PONNET inverse commands.
+    source
+        Where :attr:`limbs` came from: ``"body_schema.yaml (stage 1)"`` or ``"robot description arms"``.
+    drives
+        Colour (``"red"``, ``"green"``) -> index into :attr:`limbs` of the limb that moves that marker.
+    sensitivity
+        (2, L) RMS effect of each limb's joints on each marker's features (rows :data:`COLOURS`), in the forward
+        model's z-scored units, over the explored samples; see :func:`limb_sensitivity`.
+    samples
+        How many joint samples the sensitivity was averaged over, and where they came from.
+    """
+
+    limbs: tuple[tuple[str, ...], ...]
+    source: str
+    drives: dict[str, int]
+    sensitivity: np.ndarray
+    samples: str
+
+    def joints_of(self, colour: str) -> tuple[str, ...]:
+        """The joints of the limb that drives ``colour``."""
+        return self.limbs[self.drives[colour]]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values for dtw.json."""
+        return {
+            "source": self.source,
+            "limbs": [list(limb) for limb in self.limbs],
+            "drives": {c: list(self.joints_of(c)) for c in COLOURS},
+            "sensitivity": {
+                c: [round(float(v), 4) for v in row] for c, row in zip(COLOURS, self.sensitivity, strict=True)
+            },
+            "sensitivity_samples": self.samples,
+        }
+
+
+def read_limbs(
+    run_dir: str | os.PathLike[str], robot: Any, joint_names: Sequence[str]
+) -> tuple[tuple[tuple[str, ...], ...], str]:
+    """The limbs as joint names: stage 1's ``body_schema.yaml`` in ``run_dir``, else the robot's arms.
+
+    Parameters
+    ----------
+    run_dir
+        The run folder; its ``body_schema.yaml`` (limbs as lists of motor ids) is used when it exists.
+    robot : bhr_driver.robot_model.RobotDescription
+        Maps motor ids to joint names (``JointSpec.servo_id``); its ``arms`` are the fallback.
+    joint_names
+        The joints the PONNET inverse commands; other joints of a limb are dropped, and so are limbs left
+        empty.
+
+    Raises
+    ------
+    ImitationError
+        The body schema cannot be read, names a motor the robot does not have, or fewer than two limbs hold
+        commanded joints (stage 3 needs one per hand).
+    """
+    from bhr_learning.stage1 import read_body_schema
+
+    path = Path(run_dir) / BODY_SCHEMA_FILE
+    commanded = set(joint_names)
+    if path.is_file():
+        try:
+            schema = read_body_schema(path)
+        except ValueError as exc:
+            raise ImitationError(str(exc)) from None
+        by_id = {j.servo_id: j.name for j in robot.joints}
+        unknown = sorted({m for limb in schema["limbs"] for m in limb if m not in by_id})
+        if unknown:
+            raise ImitationError(f"{path}: motor id(s) {unknown} are not in the robot description")
+        named = [[by_id[m] for m in limb] for limb in schema["limbs"]]
+        source = f"{BODY_SCHEMA_FILE} (stage 1)"
+    else:
+        named = [list(arm.joints) for arm in robot.arms.values()]
+        source = "robot description arms"
+    limbs = tuple(tuple(n for n in limb if n in commanded) for limb in named)
+    limbs = tuple(limb for limb in limbs if limb)
+    if len(limbs) < 2:
+        where = path if path.is_file() else "the robot description"
+        raise ImitationError(
+            f"{where}: {len(limbs)} limb(s) with joints of the PONNET inverse {list(joint_names)}; "
+            "stage 3 needs one limb per hand"
+        )
+    return limbs, source
+
+
+def limb_sensitivity(forward: Any, limbs: Sequence[Sequence[str]], samples: np.ndarray) -> np.ndarray:
+    """RMS effect of each limb's joints on each marker's features, from the forward model's Jacobian.
+
+    At every sample the Jacobian of PONNET forward is taken by autograd in the model's own normalised units
+    (inputs and outputs z-scored by its training statistics, so pixels and sizes, and joints of different
+    range, weigh alike); entry ``[c, l]`` is the root of the mean over samples of the sum of squares of the
+    block (marker ``c``'s 3 features) x (limb ``l``'s joints).
+
+    Parameters
+    ----------
+    forward : bhr_learning.ponnet.Ponnet
+        Joint angles -> :data:`FEATURES` (any order).
+    limbs
+        Joint names of each limb (inputs of ``forward``).
+    samples
+        (N, J) joint angles in ``forward.input_names`` order (rad).
+
+    Returns
+    -------
+    (2, L) array, rows :data:`COLOURS`.
+    """
+    import torch
+
+    names = list(forward.input_names)
+    outputs = list(forward.output_names)
+    z = (np.asarray(samples, dtype=np.float64) - forward.input_mean) / forward.input_std
+    inputs = torch.as_tensor(z, dtype=torch.float32).requires_grad_(True)
+    network = copy_frozen(forward.network)
+    predicted = network(inputs)
+    jacobian = np.zeros((len(samples), len(FEATURES), len(names)))
+    for k, feature in enumerate(FEATURES):
+        # Samples are independent, so the gradient of the batch sum is each sample's Jacobian row.
+        (grad,) = torch.autograd.grad(predicted[:, outputs.index(feature)].sum(), inputs, retain_graph=True)
+        jacobian[:, k, :] = grad.numpy()
+    effect = np.zeros((len(COLOURS), len(limbs)))
+    for c in range(len(COLOURS)):
+        for li, limb in enumerate(limbs):
+            columns = [names.index(n) for n in limb]
+            block = jacobian[:, 3 * c : 3 * c + 3, :][:, :, columns]
+            effect[c, li] = math.sqrt(float(np.mean((block**2).sum(axis=(1, 2)))))
+    return effect
+
+
+def assign_arms(
+    forward: Any,
+    limbs: Sequence[Sequence[str]],
+    samples: np.ndarray,
+    *,
+    source: str,
+    samples_source: str = "given",
+) -> ArmAssignment:
+    """Find which limb drives which marker: the limb with the larger effect (:func:`limb_sensitivity`).
+
+    Raises
+    ------
+    ImitationError
+        One limb has the largest effect on both markers (the forward model does not tell the hands apart).
+    """
+    sensitivity = limb_sensitivity(forward, limbs, samples)
+    drives = {colour: int(np.argmax(sensitivity[c])) for c, colour in enumerate(COLOURS)}
+    if drives["red"] == drives["green"]:
+        raise ImitationError(
+            f"PONNET forward: limb {list(limbs[drives['red']])} moves both markers most (RMS effect red "
+            f"{np.round(sensitivity[0], 3).tolist()}, green {np.round(sensitivity[1], 3).tolist()} per limb "
+            f"{[list(limb) for limb in limbs]}); cannot tell which limb moves which hand (decouple_arms:=false "
+            "imitates with the coupled inverse)"
+        )
+    return ArmAssignment(tuple(tuple(limb) for limb in limbs), source, drives, sensitivity, samples_source)
+
+
+class PonnetInverseModel:
+    """PONNET's inverse as an :class:`~bhr_imitation.retarget.InverseModel`: joints clamped to limits, refined.
+
+    Parameters
+    ----------
+    inverse : bhr_learning.ponnet.Ponnet
+        Marker features (:data:`FEATURES`, any column order) -> joint angles.
+    lower, upper : (J,) arrays
+        Joint limits in the inverse's output order (rad).
+    forward : bhr_learning.ponnet.Ponnet, optional
+        Joint angles -> features; needed when ``refine_steps > 0``.
+    refine_steps : int
+        Adam steps through the forward model (see the module docstring); 0 = the plain inverse, clamped.
+    smoothness : float
+        Weight of the step-to-step joint change (in units of each joint's range) against the feature error
+        (z-scored by the forward model's statistics).
+    seed : int
+        Seeds torch inside the refinement (Adam itself is deterministic; kept for bit-for-bit repeats).
+    arms : ArmAssignment, optional
+        Decouple the arms (see the module docstring): each hand's target features set only the joints of the
+        limb that drives it, through the inverse with the other hand's features at their explored mean and a
+        refinement against that hand's features alone; every other joint is held at its explored mean (the
+        inverse's training mean of the joints). None = the study's coupled inverse (all 6 features -> all
+        joints).
+    """
+
+    def __init__(
+        self,
+        inverse: Any,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        *,
+        forward: Any = None,
+        refine_steps: int = 200,
+        smoothness: float = 0.1,
+        seed: int = 0,
+        arms: ArmAssignment | None = None,
+    ) -> None:
+        if sorted(inverse.input_names) != sorted(FEATURES):
+            raise ImitationError(f"the PONNET inverse takes {list(inverse.input_names)}, expected {list(FEATURES)}")
+        self.inverse = inverse
+        self.lower = np.asarray(lower, dtype=np.float64)
+        self.upper = np.asarray(upper, dtype=np.float64)
+        if self.lower.shape != (len(inverse.output_names),) or not np.all(self.lower < self.upper):
+            raise ImitationError(
+                f"need one lower < upper limit per joint of the inverse ({len(inverse.output_names)}), "
+                f"got {self.lower.tolist()} and {self.upper.tolist()}"
+            )
+        if refine_steps < 0:
+            raise ValueError(f"refine_steps must be >= 0, got {refine_steps}")
+        if refine_steps and forward is None:
+            raise ImitationError("refining the inverse needs PONNET's forward model (ponnet_forward.*)")
+        if forward is not None and (
+            list(forward.input_names) != list(inverse.output_names) or sorted(forward.output_names) != sorted(FEATURES)
+        ):
+            raise ImitationError(
+                f"PONNET's forward model maps {list(forward.input_names)} -> {list(forward.output_names)}, which does "
+                f"not match the inverse {list(inverse.input_names)} -> {list(inverse.output_names)}"
+            )
+        self.forward = forward
+        self.refine_steps = int(refine_steps)
+        self.smoothness = float(smoothness)
+        self.seed = int(seed)
+        self._in_order = [FEATURES.index(n) for n in inverse.input_names]
+        names = list(inverse.output_names)
+        if arms is not None:
+            unknown = [n for c in COLOURS for n in arms.joints_of(c) if n not in names]
+            if unknown:
+                raise ImitationError(f"arm joint(s) {unknown} are not joints of the PONNET inverse {names}")
+        self.arms = arms
+        #: Per colour, which joints (inverse output order) its limb owns.
+        self._own = {c: np.array([n in arms.joints_of(c) for n in names]) for c in COLOURS} if arms else {}
+        #: Held joint values (the explored mean) for joints no hand drives.
+        self._hold = np.clip(np.asarray(inverse.output_mean, dtype=np.float64), self.lower, self.upper)
+        #: Joint values the last :meth:`joint_angles` call clamped to the limits (before refinement).
+        self.last_clamped = 0
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(self.inverse.output_names)
+
+    def joint_angles(self, targets: np.ndarray) -> np.ndarray:
+        """(N, 6) features in :data:`FEATURES` order -> (N, J) joint angles inside the limits (rad)."""
+        targets = np.asarray(targets, dtype=np.float64)
+        raw = self.inverse.predict(targets[:, self._in_order]) if self.arms is None else self._decoupled(targets)
+        clamped = np.clip(raw, self.lower, self.upper)
+        self.last_clamped = int(np.sum(np.abs(clamped - raw) > 1e-12))
+        if self.refine_steps == 0 or len(targets) == 0:
+            return clamped
+        return self._refine(clamped, targets)
+
+    def _decoupled(self, targets: np.ndarray) -> np.ndarray:
+        """Each limb's joints from the inverse given its own hand's features, the other hand's at their mean."""
+        result = np.tile(self._hold, (len(targets), 1))
+        features = targets[:, self._in_order]
+        for c, colour in enumerate(COLOURS):
+            mine = np.array([FEATURES.index(n) // 3 == c for n in self.inverse.input_names])
+            x = np.where(mine, features, np.asarray(self.inverse.input_mean, dtype=np.float64))
+            if len(x):
+                result[:, self._own[colour]] = self.inverse.predict(x)[:, self._own[colour]]
+        return result
+
+    def _refine(self, start: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        import torch
+
+        fwd = self.forward
+        out_order = [list(fwd.output_names).index(n) for n in FEATURES]
+
+        def tensor(values: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(values, dtype=np.float32))
+
+        lo, span = tensor(self.lower), tensor(self.upper - self.lower)
+        in_mean, in_std = tensor(fwd.input_mean), tensor(fwd.input_std)
+        out_mean, out_std = tensor(fwd.output_mean[out_order]), tensor(fwd.output_std[out_order])
+        goal = (tensor(targets) - out_mean) / out_std
+        hold = tensor(self._hold)
+        own = {c: torch.as_tensor(mask) for c, mask in self._own.items()}
+        # A sigmoid keeps every joint strictly inside its limits whatever the steps do.
+        fraction = np.clip((start - self.lower) / (self.upper - self.lower), 1e-3, 1 - 1e-3)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            logits = tensor(np.log(fraction / (1 - fraction))).requires_grad_(True)
+            optimiser = torch.optim.Adam([logits], lr=0.05)
+            network = copy_frozen(fwd.network)
+            for _ in range(self.refine_steps):
+                joints = lo + span * torch.sigmoid(logits)
+                if self.arms is None:
+                    predicted = network((joints - in_mean) / in_std)[:, out_order]
+                    loss = ((predicted - goal) ** 2).sum(dim=1).mean()
+                else:
+                    # Each hand's features are predicted from its own limb's joints with every other joint
+                    # held, so a hand's error moves only its own limb.
+                    loss = torch.zeros(())
+                    for c, colour in enumerate(COLOURS):
+                        q = torch.where(own[colour], joints, hold)
+                        predicted = network((q - in_mean) / in_std)[:, out_order][:, 3 * c : 3 * c + 3]
+                        loss = loss + ((predicted - goal[:, 3 * c : 3 * c + 3]) ** 2).sum(dim=1).mean()
+                if self.smoothness > 0 and len(joints) > 1:
+                    # Per-step change in units of 1 % of each joint's range: keeps one elbow branch.
+                    change = (joints[1:] - joints[:-1]) / (0.01 * span)
+                    loss = loss + self.smoothness * (change**2).sum(dim=1).mean() * 1e-2
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+            with torch.no_grad():
+                result = (lo + span * torch.sigmoid(logits)).numpy().astype(np.float64)
+        if self.arms is not None:
+            held = ~np.logical_or.reduce(list(self._own.values()))
+            result[:, held] = self._hold[held]
+        return np.clip(result, self.lower, self.upper)
+
+
+def copy_frozen(network: Any) -> Any:
+    """A copy of a torch module with gradients off for its weights (the refinement moves only the joints)."""
+    import copy
+
+    frozen = copy.deepcopy(network)
+    for parameter in frozen.parameters():
+        parameter.requires_grad_(False)
+    frozen.eval()
+    return frozen
+
+
+@dataclass(frozen=True)
+class Stage2Model:
+    """What stage 3 takes from a run folder; see :func:`load_stage2`.
+
+    Attributes
+    ----------
+    run_dir
+        The folder read.
+    inverse
+        The inverse model (joints clamped to :attr:`lower` / :attr:`upper`).
+    robot_points
+        (8, 3) the robot's limit points ``[x, y, s]`` (px) in :data:`bhr_imitation.retarget.LIMIT_POINT_NAMES`
+        order.
+    lower, upper
+        Joint limits used (rad), in :attr:`inverse` joint order.
+    limits_source
+        ``"limits.yaml (learned)"`` or ``"robot description"``.
+    workspace_samples
+        (right (N, 3), left (N, 3)) observed marker samples from ``ponnet_validation.csv``, or None.
+    arms
+        Which limb drives which hand (:func:`assign_arms`), or None when the arms are not decoupled.
+    """
+
+    run_dir: Path
+    inverse: PonnetInverseModel
+    robot_points: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    limits_source: str
+    workspace_samples: tuple[np.ndarray, np.ndarray] | None
+    arms: ArmAssignment | None = None
+
+
+def _stage2_missing(run_dir: Path, names: Sequence[str]) -> None:
+    if not run_dir.is_dir():
+        raise ImitationError(f"run folder {run_dir} does not exist; run stage 2 first (bhr demo --stage 2)")
+    missing = [n for n in names if not (run_dir / n).is_file()]
+    if missing:
+        raise ImitationError(
+            f"{run_dir}: missing stage-2 output {', '.join(missing)}; run stage 2 first "
+            "(bhr demo --stage 2, or learner stage2 --bag BAG --out DIR)"
+        )
+
+
+def load_stage2(
+    run_dir: str | os.PathLike[str],
+    *,
+    robot_description: str | os.PathLike[str] | None = None,
+    refine_steps: int = 200,
+    smoothness: float = 0.1,
+    seed: int = 0,
+    decouple_arms: bool = True,
+) -> Stage2Model:
+    """Load a run folder's stage-2 outputs (see the module docstring).
+
+    Parameters
+    ----------
+    run_dir
+        Folder holding ``ponnet_inverse.*``, ``limit_points.yaml`` (and ``ponnet_forward.*`` when
+        ``refine_steps > 0``; ``limits.yaml`` and ``ponnet_validation.csv`` when present).
+    robot_description
+        Robot description for the software limits when ``limits.yaml`` is absent (default config/robot.yaml).
+    refine_steps, smoothness, seed
+        See :class:`PonnetInverseModel`.
+    decouple_arms
+        Find the limbs (:func:`read_limbs`: stage 1's ``body_schema.yaml``, else the robot description's arms)
+        and which marker each drives (:func:`assign_arms`), and imitate with the arms decoupled (needs
+        ``ponnet_forward.*``); False = the coupled inverse.
+
+    Raises
+    ------
+    ImitationError
+        A file is missing (named, with "run stage 2 first"), damaged or does not fit the others.
+    """
+    from bhr_driver.robot_model import RobotDescription, RobotDescriptionError
+    from bhr_learning.exploration import LimitsError, read_limit_points, read_limits
+    from bhr_learning.ponnet import Ponnet, PonnetFileError
+
+    run = Path(run_dir)
+    need_forward = bool(refine_steps) or decouple_arms
+    _stage2_missing(run, STAGE2_FILES + (FORWARD_FILES if need_forward else ()))
+    try:
+        inverse = Ponnet.load(run / "ponnet_inverse")
+        forward = Ponnet.load(run / "ponnet_forward") if need_forward else None
+        robot_points = read_limit_points(run / "limit_points.yaml")
+    except (PonnetFileError, LimitsError) as exc:
+        raise ImitationError(str(exc)) from None
+    names = list(inverse.output_names)
+    if forward is not None and list(forward.input_names) != names:
+        raise ImitationError(
+            f"{run}: PONNET forward takes {list(forward.input_names)}, but the inverse commands {names}"
+        )
+    robot = None
+    if decouple_arms or not (run / "limits.yaml").is_file():
+        try:
+            robot = RobotDescription.load(robot_description or None)
+        except (OSError, RobotDescriptionError) as exc:
+            raise ImitationError(str(exc)) from None
+    limits_path = run / "limits.yaml"
+    if limits_path.is_file():
+        try:
+            learned = read_limits(limits_path)
+        except LimitsError as exc:
+            raise ImitationError(str(exc)) from None
+        missing = [n for n in names if n not in learned.names]
+        if missing:
+            raise ImitationError(f"{limits_path}: no limits for joint(s) {', '.join(missing)} of the PONNET inverse")
+        lower_all, upper_all = learned.explore_bounds()
+        order = [learned.names.index(n) for n in names]
+        lower, upper, source = lower_all[order], upper_all[order], "limits.yaml (learned)"
+    else:
+        by_name = {j.name: j for j in robot.joints}
+        missing = [n for n in names if n not in by_name]
+        if missing:
+            raise ImitationError(f"the robot description has no joint(s) {', '.join(missing)} of the PONNET inverse")
+        lower = np.array([by_name[n].min for n in names])
+        upper = np.array([by_name[n].max for n in names])
+        source = "robot description"
+    arms = None
+    if decouple_arms:
+        limbs, limbs_source = read_limbs(run, robot, names)
+        samples, samples_source = _joint_samples(run, forward, lower, upper, seed)
+        arms = assign_arms(forward, limbs, samples, source=limbs_source, samples_source=samples_source)
+    model = PonnetInverseModel(
+        inverse, lower, upper, forward=forward, refine_steps=refine_steps, smoothness=smoothness, seed=seed, arms=arms
+    )
+    return Stage2Model(run, model, robot_points, lower, upper, source, _workspace_samples(run), arms)
+
+
+def _joint_samples(run: Path, forward: Any, lower: np.ndarray, upper: np.ndarray, seed: int) -> tuple[np.ndarray, str]:
+    """Explored joint samples for :func:`limb_sensitivity`: ``ponnet_validation.csv``'s joints, else drawn.
+
+    Without the file, :data:`SENSITIVITY_SAMPLES` poses are drawn (seeded) from a normal distribution with the
+    forward model's training mean and standard deviation per joint, clipped to the limits.
+    """
+    names = list(forward.input_names)
+    path = run / "ponnet_validation.csv"
+    if path.is_file():
+        try:
+            with path.open(encoding="utf-8") as handle:
+                header = handle.readline().strip().split(",")
+            if all(n in header for n in names):
+                rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)[:, [header.index(n) for n in names]]
+                rows = rows[np.isfinite(rows).all(axis=1)]
+                if len(rows) >= 8:
+                    return rows, f"{len(rows)} explored poses of ponnet_validation.csv"
+        except (OSError, ValueError) as exc:
+            raise ImitationError(f"{path}: cannot read the explored joint angles ({exc})") from None
+    rng = np.random.default_rng(seed)
+    drawn = rng.normal(forward.input_mean, forward.input_std, size=(SENSITIVITY_SAMPLES, len(names)))
+    return np.clip(drawn, lower, upper), f"{SENSITIVITY_SAMPLES} poses drawn from PONNET forward's training statistics"
+
+
+def _workspace_samples(run: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    path = run / "ponnet_validation.csv"
+    if not path.is_file():
+        return None
+    try:
+        with path.open(encoding="utf-8") as handle:
+            header = handle.readline().strip().split(",")
+        rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        columns = [header.index(f) for f in FEATURES]
+    except (OSError, ValueError) as exc:
+        raise ImitationError(f"{path}: cannot read the observed marker features ({exc})") from None
+    features = rows[:, columns]
+    features = features[np.isfinite(features).all(axis=1)]
+    if len(features) < 4:
+        return None  # too few to bound a workspace: fall back to the limit points
+    return features[:, :3], features[:, 3:]
+
+
+# -- demonstrations ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Demonstration:
+    """One human demonstration: its label (file stem), file, BVH frame count and hands at the control period."""
+
+    label: str
+    path: Path
+    hands: HandTrajectories
+    frames: int
+
+
+def motion_labels(paths: Sequence[Path]) -> list[str]:
+    """Labels by file stem; two files with one stem keep their paths so they stay tellable apart."""
+    stems = [Path(p).stem for p in paths]
+    return [str(p) if stems.count(Path(p).stem) > 1 else Path(p).stem for p in paths]
+
+
+def _scale(scale: float | str) -> float | str:
+    if isinstance(scale, str):
+        if scale in UNIT_SCALES:
+            return scale
+        try:
+            value = float(scale)
+        except ValueError:
+            raise ImitationError(
+                f"scale {scale!r}: expected metres per file unit or one of {', '.join(UNIT_SCALES)}"
+            ) from None
+    else:
+        value = float(scale)
+    if not (math.isfinite(value) and value > 0):
+        raise ImitationError(f"scale must be a positive number of metres per file unit, got {scale!r}")
+    return value
+
+
+def read_demonstrations(
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    scale: float | str = 1.0,
+    period: float = DEFAULT_PERIOD_S,
+) -> list[Demonstration]:
+    """Parse BVH files and take both hands in the actor's view every ``period`` seconds.
+
+    Raises
+    ------
+    ImitationError
+        No files, a missing or malformed file (truncated, NaN values, zero frames, ...) or one without hand
+        joints: one message naming the file and what was wrong.
+    """
+    files = [Path(p) for p in paths]
+    if not files:
+        raise ImitationError("no BVH files to imitate")
+    unit = _scale(scale)
+    demos = []
+    for path, label in zip(files, motion_labels(files), strict=True):
+        try:
+            if not path.is_file():
+                raise ImitationError(f"{path}: no such BVH file")
+            motion = read_bvh(path, scale=unit)
+            hands = hand_trajectories(motion, period=period)
+        except (BvhError, HandError, OSError, ValueError) as exc:
+            text = str(exc)
+            raise ImitationError(text if str(path) in text else f"{path}: {text}") from None
+        demos.append(Demonstration(label, path, hands, motion.frame_count))
+    return demos
+
+
+@dataclass(frozen=True)
+class Preparation:
+    """The plans of all motions and the one retargeting they share; see :func:`prepare_imitation`.
+
+    Attributes
+    ----------
+    demonstrations, plans
+        One per motion, in order.
+    retargeting
+        The fitted map (``residual_px``: RMS of the 8 mapped human limit points against the robot's).
+    human_points
+        (8, 3) the human's limit points over all demonstrations.
+    size_map
+        ``"range"`` or ``"limit_points"``; ``size_fit`` holds the 8-point fit (gain, offset, rms) either way.
+    joint_clamped
+        Joint values clamped to the limits per motion (before refinement).
+    """
+
+    demonstrations: list[Demonstration]
+    plans: list[ImitationPlan]
+    retargeting: Retargeting
+    human_points: np.ndarray
+    size_map: str
+    size_fit: tuple[float, float, float]
+    joint_clamped: list[int] = field(default_factory=list)
+
+    @property
+    def labels(self) -> list[str]:
+        return [d.label for d in self.demonstrations]
+
+
+def _range_size_map(
+    demos: Sequence[Demonstration], robot_sizes: np.ndarray, robot_points: np.ndarray
+) -> tuple[float, float]:
+    human = np.concatenate([np.concatenate([d.hands.right[:, 2], d.hands.left[:, 2]]) for d in demos])
+    robot = robot_sizes if robot_sizes.size >= 4 else robot_points[:, 2]
+    low, high = np.percentile(robot, SIZE_PERCENTILES)
+    if np.ptp(human) <= 1e-9 or high - low <= 1e-9:
+        raise ImitationError("the hands' sizes do not vary (human or robot): the size map is not determined")
+    gain = (high - low) / np.ptp(human)
+    return float(gain), float(low - gain * human.min())
+
+
+def prepare_imitation(
+    demonstrations: Sequence[Demonstration],
+    stage2: Stage2Model,
+    *,
+    size_map: str = "range",
+    smoothing: str = "moving_average",
+    window: int = 5,
+) -> Preparation:
+    """Fit the retargeting once over all demonstrations and plan each motion; see the module docstring.
+
+    Raises
+    ------
+    ImitationError
+        The limit points cannot define the map (e.g. every demonstration keeps both hands still).
+    """
+    if size_map not in SIZE_MAPS:
+        raise ValueError(f"unknown size map {size_map!r}; expected one of {', '.join(SIZE_MAPS)}")
+    demos = list(demonstrations)
+    right = np.vstack([d.hands.right for d in demos])
+    left = np.vstack([d.hands.left for d in demos])
+    human_points = limit_points(right, left, y_up=True)
+    samples = stage2.workspace_samples
+    try:
+        retargeting = fit_retargeting(human_points, stage2.robot_points, workspace_samples=samples)
+        size_fit = fit_linear_1d(human_points[:, 2], stage2.robot_points[:, 2])
+    except RetargetError as exc:
+        raise ImitationError(f"cannot fit the retargeting from the human's limit points: {exc}") from None
+    if size_map == "range":
+        robot_sizes = np.concatenate(samples)[:, 2] if samples is not None else np.zeros(0)
+        gain, offset = _range_size_map(demos, robot_sizes, stage2.robot_points)
+        retargeting = dataclasses.replace(retargeting, size_gain=gain, size_offset=offset)
+        if samples is None:
+            # The limit points' boxes bound the size to their own (narrow) range: take the mapped range.
+            retargeting = dataclasses.replace(
+                retargeting,
+                right_workspace=_with_size_range(retargeting.right_workspace, gain, offset, demos),
+                left_workspace=_with_size_range(retargeting.left_workspace, gain, offset, demos),
+            )
+    plans, clamped = [], []
+    for demo in demos:
+        plans.append(plan_imitation(demo.hands, retargeting, stage2.inverse, smoothing=smoothing, window=window))
+        clamped.append(getattr(stage2.inverse, "last_clamped", 0))
+    return Preparation(demos, plans, retargeting, human_points, size_map, size_fit, clamped)
+
+
+def _with_size_range(workspace: HandWorkspace, gain: float, offset: float, demos: Sequence[Demonstration]):
+    sizes = np.concatenate([np.concatenate([d.hands.right[:, 2], d.hands.left[:, 2]]) for d in demos])
+    lower, upper = workspace.lower.copy(), workspace.upper.copy()
+    mapped = gain * np.array([sizes.min(), sizes.max()]) + offset
+    lower[2], upper[2] = mapped.min(), mapped.max()
+    return dataclasses.replace(workspace, lower=lower, upper=upper)
+
+
+# -- commands ------------------------------------------------------------------------------------------------
+def command_velocities(
+    target: np.ndarray, measured: np.ndarray, period: float, *, floor: float = 0.1, ceiling: float = 6.0
+) -> np.ndarray:
+    """Joint speeds (rad/s) that bring each joint from where it is to its target in one control period.
+
+    An AX-12A takes a goal position and a moving speed; 0 means its maximum speed, so the result is at least
+    ``floor`` (a joint already there creeps, it does not jump). Joints whose measured position is unknown
+    (NaN) get ``ceiling``.
+    """
+    if not period > 0:
+        raise ValueError(f"period must be > 0, got {period}")
+    distance = np.abs(np.asarray(target, dtype=np.float64) - np.asarray(measured, dtype=np.float64))
+    speed = np.where(np.isfinite(distance), distance / period, ceiling)
+    return np.clip(speed, floor, ceiling)
+
+
+# -- the executed trajectory ---------------------------------------------------------------------------------
+class MarkerLog:
+    """Timestamped marker observations per colour, as the marker tracker publishes them.
+
+    :meth:`add` takes one observation: the frame's stamp (s), the colour, and ``[x, y, size]`` or None when
+    the tracker reported the marker lost (ImageMarker REMOVE).
+    """
+
+    def __init__(self, colours: Sequence[str] = COLOURS) -> None:
+        self.colours = tuple(colours)
+        self._times: dict[str, list[float]] = {c: [] for c in self.colours}
+        self._values: dict[str, list[tuple[float, float, float]]] = {c: [] for c in self.colours}
+
+    def add(self, stamp: float, colour: str, value: Sequence[float] | None) -> None:
+        if colour not in self._times:
+            return  # a colour stage 3 does not use
+        self._times[colour].append(float(stamp))
+        self._values[colour].append((math.nan,) * 3 if value is None else tuple(float(v) for v in value[:3]))
+
+    def latest(self) -> float:
+        """The latest stamp of any colour (-inf when empty)."""
+        return max((max(t) for t in self._times.values() if t), default=-math.inf)
+
+    def count(self, colour: str) -> int:
+        return len(self._times[colour])
+
+    def track(self, colour: str) -> tuple[np.ndarray, np.ndarray]:
+        """(times (N,), values (N, 3) with NaN rows where lost), sorted by time."""
+        times = np.array(self._times[colour], dtype=np.float64)
+        values = np.array(self._values[colour], dtype=np.float64).reshape(-1, 3)
+        order = np.argsort(times, kind="stable")
+        return times[order], values[order]
+
+
+@dataclass(frozen=True)
+class ExecutedTrajectory:
+    """The robot's marker trajectory at the control steps of one motion.
+
+    Attributes
+    ----------
+    times
+        (T,) the sample times (s).
+    features
+        (T, 6) in :data:`FEATURES` order; lost steps interpolated.
+    lost
+        (T, 2) True where the red / green marker was lost (or no frame lay within the tolerance).
+    """
+
+    times: np.ndarray
+    features: np.ndarray
+    lost: np.ndarray
+
+    @property
+    def lost_counts(self) -> dict[str, int]:
+        return {colour: int(self.lost[:, k].sum()) for k, colour in enumerate(COLOURS)}
+
+
+def executed_trajectory(
+    log: MarkerLog, times: np.ndarray, *, tolerance_s: float, label: str = "the motion"
+) -> ExecutedTrajectory:
+    """Sample each marker at ``times``: the nearest frame within ``tolerance_s``; lost steps interpolated.
+
+    A step is lost for a colour when no frame of it lies within ``tolerance_s`` or the nearest one reported
+    it lost. Lost steps are filled by linear interpolation over the step index between the nearest seen
+    steps (held at the ends) and flagged in :attr:`ExecutedTrajectory.lost`.
+
+    Raises
+    ------
+    ImitationError
+        A marker was never seen during the motion (nothing to interpolate from).
+    """
+    times = np.asarray(times, dtype=np.float64)
+    if not tolerance_s > 0:
+        raise ValueError(f"tolerance_s must be > 0, got {tolerance_s}")
+    columns, lost = [], []
+    for colour in COLOURS:
+        stamps, values = log.track(colour)
+        sampled = np.full((len(times), 3), np.nan)
+        if len(stamps):
+            after = np.searchsorted(stamps, times)
+            left = np.clip(after - 1, 0, len(stamps) - 1)
+            right = np.clip(after, 0, len(stamps) - 1)
+            # Ties go to the earlier frame.
+            nearest = np.where(np.abs(stamps[right] - times) < np.abs(stamps[left] - times), right, left)
+            near = np.abs(stamps[nearest] - times) <= tolerance_s
+            sampled[near] = values[nearest[near]]
+        missing = ~np.isfinite(sampled).all(axis=1)
+        if missing.all():
+            raise ImitationError(
+                f"the {colour} marker was never seen during {label} ({log.count(colour)} observations in all, "
+                f"none within {tolerance_s} s of its {len(times)} steps): is the camera running and the hand in view?"
+            )
+        steps = np.arange(len(times))
+        for k in range(3):
+            sampled[missing, k] = np.interp(steps[missing], steps[~missing], sampled[~missing, k])
+        columns.append(sampled)
+        lost.append(missing)
+    return ExecutedTrajectory(times.copy(), np.hstack(columns), np.column_stack(lost))
+
+
+# -- scores ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ImitationScores:
+    """The Table-3 matrix and what the figures need.
+
+    Attributes
+    ----------
+    labels
+        Motion labels (rows = robot, columns = human, same order).
+    matrix
+        (M, M) DTW distances with the chosen ``scope``; ``matrix_other`` the other scope's (for the report).
+    robot_normalised, human_normalised
+        The normalised series (as the matrix compared them).
+    paths
+        Warping path of each robot motion against its own demonstration (the diagonal).
+    """
+
+    labels: list[str]
+    matrix: np.ndarray
+    scope: str
+    matrix_other: np.ndarray
+    robot_normalised: list[np.ndarray]
+    human_normalised: list[np.ndarray]
+    paths: list[np.ndarray]
+
+
+def score_imitation(
+    robot: Sequence[np.ndarray], human: Sequence[np.ndarray], labels: Sequence[str], *, scope: str = "pooled"
+) -> ImitationScores:
+    """DTW of every robot trajectory (rows) against every human one (columns), z-scored per ``scope``."""
+    if scope not in SCOPES:
+        raise ValueError(f"unknown normalisation scope {scope!r}; expected one of {', '.join(SCOPES)}")
+    if not (len(robot) == len(human) == len(labels)) or not labels:
+        raise ValueError(
+            f"need one robot and one human series per label, got {len(robot)}, {len(human)}, {len(labels)}"
+        )
+    matrix = dtw_matrix(list(robot), list(human), normalisation="zscore", scope=scope)
+    other = "pooled" if scope == "series" else "series"
+    matrix_other = dtw_matrix(list(robot), list(human), normalisation="zscore", scope=other)
+    normalised = normalise(list(robot) + list(human), "zscore", scope)
+    robot_n, human_n = normalised[: len(robot)], normalised[len(robot) :]
+    paths = [dtw(r, h).path for r, h in zip(robot_n, human_n, strict=True)]
+    return ImitationScores(list(labels), matrix, scope, matrix_other, robot_n, human_n, paths)
+
+
+def table3_checks(matrix: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
+    """Per row the nearest human motion, and whether every diagonal entry is its row's and column's minimum."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    nearest = {label: labels[int(np.argmin(row))] for label, row in zip(labels, matrix, strict=True)}
+    n = len(labels)
+    row_min = [bool(all(matrix[i, i] < matrix[i, j] for j in range(n) if j != i)) for i in range(n)]
+    column_min = [bool(all(matrix[i, i] < matrix[j, i] for j in range(n) if j != i)) for i in range(n)]
+    off = matrix[~np.eye(n, dtype=bool)] if n > 1 else np.zeros(0)
+    return {
+        "nearest": nearest,
+        "diagonal_is_row_minimum": dict(zip(labels, row_min, strict=True)),
+        "diagonal_is_column_minimum": dict(zip(labels, column_min, strict=True)),
+        "every_diagonal_is_minimum": bool(all(row_min) and all(column_min)),
+        "diagonal": dict(zip(labels, (float(v) for v in np.diag(matrix)), strict=True)),
+        "off_diagonal_range": [float(off.min()), float(off.max())] if off.size else None,
+    }
+
+
+# -- files ---------------------------------------------------------------------------------------------------
+def figure_groups(labels: Sequence[str]) -> dict[str, list[int]]:
+    """Which motions each of Figures 35-37 shows (indices into ``labels``).
+
+    The four standard motions: 35 = push, 36 = pull, 37 = lift-left + lift-right (as the study's push, pull,
+    lift). Any other set: the motions in order, split into three consecutive groups as equal as possible
+    (the first groups one larger); a figure with no motion is not written (one motion -> figure35 only).
+    """
+    if sorted(labels) == sorted(STUDY_TABLE3["labels"]):
+        return {name: [list(labels).index(k) for k in kinds] for name, kinds in FIGURES.items()}
+    groups = np.array_split(np.arange(len(labels)), 3)
+    return {name: [int(i) for i in group] for name, group in zip(FIGURES, groups, strict=True) if len(group)}
+
+
+def _moving_hand(human: np.ndarray) -> int:
+    """0 (right, red) or 1 (left, green): the hand whose normalised path moves more in the demonstration."""
+    travel = [float(np.abs(np.diff(human[:, 3 * h : 3 * h + 3], axis=0)).sum()) for h in (0, 1)]
+    return int(np.argmax(travel))
+
+
+def plot_figures(out: Path, scores: ImitationScores) -> list[Path]:
+    """The study's Figures 35-37: per motion, human vs robot normalised x, y, size with the DTW links.
+
+    Each column is a motion, each row one feature of the hand that moves more in the demonstration; the
+    robot's curve is drawn 3 units below the human's and every DTW index pair is a grey line between them.
+    """
+    from matplotlib.figure import Figure
+
+    written = []
+    for name, members in figure_groups(scores.labels).items():
+        fig = Figure(figsize=(5.2 * len(members), 7.0), layout="constrained")
+        axes = fig.subplots(3, len(members), squeeze=False, sharex="col")
+        for column, index in enumerate(members):
+            human, robot, path = scores.human_normalised[index], scores.robot_normalised[index], scores.paths[index]
+            hand = _moving_hand(human)
+            colour = COLOURS[hand]
+            for row, axis_name in enumerate(("x", "y", "size")):
+                ax = axes[row, column]
+                k = 3 * hand + row
+                offset = 3.0
+                for i, j in path:
+                    ax.plot([j, i], [human[j, k], robot[i, k] - offset], color="0.75", lw=0.5, zorder=1)
+                ax.plot(human[:, k], color="black", lw=1.5, label="human (retargeted)", zorder=2)
+                ax.plot(robot[:, k] - offset, color=colour, lw=1.5, label=f"robot ({colour} marker) - 3", zorder=2)
+                ax.set_ylabel(f"{axis_name}, normalised")
+                ax.grid(True, alpha=0.3)
+                if row == 0:
+                    ax.set_title(f"{scores.labels[index]}: DTW {scores.matrix[index, index]:.2f}")
+                    ax.legend(fontsize=7, loc="upper right")
+                if row == 2:
+                    ax.set_xlabel("control step")
+        fig.suptitle(f"{name}: human vs robot trajectories ({scores.scope} z-score) and their DTW alignment")
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=100)
+        written.append(path)
+    return written
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.6f}"
+
+
+def write_results(
+    out: str | os.PathLike[str],
+    preparation: Preparation,
+    executed: Sequence[ExecutedTrajectory],
+    scores: ImitationScores,
+    *,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Write ``dtw.csv``, ``dtw.json``, ``trajectory_<label>.csv`` and the figures into ``out``.
+
+    Returns
+    -------
+    dict
+        What ``dtw.json`` holds: ``labels``, ``matrix`` (rows robot, columns human), ``scope``, ``matrix_pooled``
+        / ``matrix_series`` (both scopes), ``nearest``, ``diagonal_is_row_minimum``,
+        ``diagonal_is_column_minimum``, ``every_diagonal_is_minimum``, ``diagonal``, ``off_diagonal_range``,
+        ``study_table3``, ``retargeting`` (``residual_px``, ``size_residual``, ``size_map``, ``size_gain``,
+        ``size_offset``, ``size_fit_8_points``, ``affine``), ``clamped`` (per motion and hand),
+        ``joint_clamped``, ``lost_markers`` (per motion and colour), ``samples`` (per motion: planned steps and
+        BVH frames), ``files``, plus ``extra``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    labels = scores.labels
+    files: dict[str, Any] = {"csv": str(out / "dtw.csv"), "json": str(out / "dtw.json"), "trajectories": {}}
+    with open(out / "dtw.csv", "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["robot \\ human", *labels])
+        for label, row in zip(labels, scores.matrix, strict=True):
+            writer.writerow([label, *(_fmt(v) for v in row)])
+    joint_names = list(preparation.plans[0].joint_names)
+    for label, demo, plan, run in zip(labels, preparation.demonstrations, preparation.plans, executed, strict=True):
+        path = out / f"trajectory_{_safe(label)}.csv"
+        header = (
+            ["step", "t_s"]
+            + [f"human_{a}_{h}" for h in ("right", "left") for a in ("x", "y", "s")]
+            + [f"target_{f}" for f in FEATURES]
+            + [f"robot_{f}" for f in FEATURES]
+            + ["lost_red", "lost_green"]
+            + [f"command_{n}" for n in joint_names]
+        )
+        human = demo.hands.features()
+        with open(path, "w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(header)
+            for k in range(len(plan.times)):
+                writer.writerow(
+                    [k, _fmt(plan.times[k])]
+                    + [_fmt(v) for v in human[k]]
+                    + [_fmt(v) for v in plan.targets[k]]
+                    + [_fmt(v) for v in run.features[k]]
+                    + [int(run.lost[k, 0]), int(run.lost[k, 1])]
+                    + [_fmt(v) for v in plan.joint_angles[k]]
+                )
+        files["trajectories"][label] = str(path)
+    files["figures"] = [str(p) for p in plot_figures(out, scores)]
+    rt = preparation.retargeting
+    checks = table3_checks(scores.matrix, labels)
+    report: dict[str, Any] = {
+        "labels": labels,
+        "rows": "robot",
+        "columns": "human (retargeted targets)",
+        "matrix": scores.matrix.tolist(),
+        "scope": scores.scope,
+        f"matrix_{scores.scope}": scores.matrix.tolist(),
+        f"matrix_{'pooled' if scores.scope == 'series' else 'series'}": scores.matrix_other.tolist(),
+        **checks,
+        "study_table3": STUDY_TABLE3,
+        "retargeting": {
+            "residual_px": float(rt.residual_px),
+            "size_residual": float(rt.size_residual),
+            "size_map": preparation.size_map,
+            "size_gain": float(rt.size_gain),
+            "size_offset": float(rt.size_offset),
+            "size_fit_8_points": dict(zip(("gain", "offset", "rms"), preparation.size_fit, strict=True)),
+            "affine": rt.affine.tolist(),
+            "human_limit_points": preparation.human_points.tolist(),
+        },
+        "clamped": {label: plan.clamped for label, plan in zip(labels, preparation.plans, strict=True)},
+        "joint_clamped": dict(zip(labels, preparation.joint_clamped, strict=True)),
+        "lost_markers": {label: run.lost_counts for label, run in zip(labels, executed, strict=True)},
+        "samples": {
+            d.label: {"steps": len(plan.times), "bvh_frames": d.frames}
+            for d, plan in zip(preparation.demonstrations, preparation.plans, strict=True)
+        },
+        "files": files,
+        "sources": {d.label: str(d.path) for d in preparation.demonstrations},
+    }
+    if extra:
+        report.update(extra)
+    (out / "dtw.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    return report
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)

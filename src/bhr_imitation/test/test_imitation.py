@@ -1,0 +1,348 @@
+"""The ROS-free imitation core: hand-checkable trajectory sampling, Table-3 files, stub inverse models, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bhr_imitation import imitation as im
+from bhr_imitation.demos import demo_bvh, write_demos
+from bhr_imitation.retarget import LIMIT_POINT_NAMES
+
+
+# -- executed trajectory ---------------------------------------------------------------------------------------
+def log_of(red: list, green: list) -> im.MarkerLog:
+    log = im.MarkerLog()
+    for colour, rows in (("red", red), ("green", green)):
+        for t, value in rows:
+            log.add(t, colour, value)
+    return log
+
+
+def test_nearest_frame_within_tolerance_and_lost_steps_interpolated():
+    red = [(0.0, (10, 20, 30)), (0.1, (12, 22, 32)), (0.2, None), (0.3, (16, 26, 36))]
+    green = [(0.01, (1, 1, 1)), (0.11, (2, 2, 2)), (0.21, (3, 3, 3)), (0.31, (4, 4, 4))]
+    log = log_of(red, green)
+    log.add(0.05, "blue", (0, 0, 0))  # a colour stage 3 does not use is ignored
+    run = im.executed_trajectory(log, np.array([0.0, 0.1, 0.2, 0.3, 0.5]), tolerance_s=0.06)
+    # Step 0.2: the nearest red frame reported the marker lost -> interpolated between steps 0.1 and 0.3.
+    # Step 0.5: no frame within 0.06 s -> lost, held at the last seen value.
+    np.testing.assert_allclose(
+        run.features[:, :3], [[10, 20, 30], [12, 22, 32], [14, 24, 34], [16, 26, 36], [16, 26, 36]]
+    )
+    np.testing.assert_allclose(run.features[:, 3:], [[1, 1, 1], [2, 2, 2], [3, 3, 3], [4, 4, 4], [4, 4, 4]])
+    assert run.lost[:, 0].tolist() == [False, False, True, False, True]
+    assert run.lost_counts == {"red": 2, "green": 1}
+
+
+def test_ties_go_to_the_earlier_frame_and_order_does_not_matter():
+    log = log_of([(0.2, (5, 5, 5)), (0.0, (1, 1, 1))], [(0.1, (0, 0, 0))])
+    run = im.executed_trajectory(log, np.array([0.1]), tolerance_s=0.15)
+    assert run.features[0, :3].tolist() == [1, 1, 1]
+
+
+def test_a_marker_never_seen_is_an_error_naming_it():
+    log = log_of([(0.0, (1, 1, 1))], [(0.0, None), (0.1, None)])
+    with pytest.raises(im.ImitationError, match=r"green marker was never seen during push"):
+        im.executed_trajectory(log, np.array([0.0, 0.1]), tolerance_s=0.05, label="push")
+
+
+def test_command_velocities_reach_the_target_in_one_period():
+    speed = im.command_velocities([1.0, 0.0, 0.5, 0.2], [0.5, 0.0, math.nan, 0.2 - 10.0], 0.125, ceiling=6.0)
+    np.testing.assert_allclose(speed, [4.0, 0.1, 6.0, 6.0])  # 0.5 rad in 0.125 s; at least the floor; capped
+
+
+# -- tables and figures ----------------------------------------------------------------------------------------
+def test_table3_checks_on_a_hand_made_matrix():
+    labels = ["a", "b", "c"]
+    matrix = np.array([[1.0, 2.0, 3.0], [0.5, 1.5, 4.0], [3.0, 3.0, 2.0]])
+    checks = im.table3_checks(matrix, labels)
+    assert checks["nearest"] == {"a": "a", "b": "a", "c": "c"}
+    assert checks["diagonal_is_row_minimum"] == {"a": True, "b": False, "c": True}
+    assert checks["diagonal_is_column_minimum"] == {"a": False, "b": True, "c": True}
+    assert not checks["every_diagonal_is_minimum"]
+    assert checks["off_diagonal_range"] == [0.5, 4.0]
+
+
+@pytest.mark.parametrize(
+    ("labels", "expected"),
+    [
+        (["lift-right", "push", "lift-left", "pull"], {"figure35": [1], "figure36": [3], "figure37": [2, 0]}),
+        (["x", "y", "z"], {"figure35": [0], "figure36": [1], "figure37": [2]}),
+        (["a", "b", "c", "d", "e"], {"figure35": [0, 1], "figure36": [2, 3], "figure37": [4]}),
+        (["only"], {"figure35": [0]}),
+    ],
+)
+def test_figure_groups(labels, expected):
+    assert im.figure_groups(labels) == expected
+
+
+# -- a stub inverse model through prepare, score and write ---------------------------------------------------------
+class LinearInverse:
+    """Joint angles = features scaled to radians, as a stand-in for PONNET (6 features -> 6 joints)."""
+
+    joint_names = ("j1", "j2", "j3", "j4", "j5", "j6")
+    last_clamped = 0
+
+    def joint_angles(self, targets: np.ndarray) -> np.ndarray:
+        return np.asarray(targets) / 1000.0
+
+
+def stub_stage2(tmp_path: Path, with_samples: bool = True) -> im.Stage2Model:
+    # Robot limit points: each hand's box in image px (right hand on the right), sizes 40..60.
+    right = [[300, 250, 50], [600, 200, 45], [450, 20, 40], [500, 470, 60]]
+    left = [[20, 200, 45], [340, 250, 50], [190, 20, 40], [140, 470, 60]]
+    rng = np.random.default_rng(0)
+    samples = None
+    if with_samples:
+        samples = (
+            np.column_stack([rng.uniform(300, 600, 50), rng.uniform(20, 470, 50), rng.uniform(35, 70, 50)]),
+            np.column_stack([rng.uniform(20, 340, 50), rng.uniform(20, 470, 50), rng.uniform(35, 70, 50)]),
+        )
+    return im.Stage2Model(
+        tmp_path, LinearInverse(), np.array(right + left, float), np.full(6, -2.0), np.full(6, 2.0), "test", samples
+    )
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("demos")
+    return im.read_demonstrations(write_demos(folder, seed=3), scale="cm")
+
+
+def test_prepare_fits_once_over_all_demonstrations(demos, tmp_path):
+    prep = im.prepare_imitation(demos, stub_stage2(tmp_path))
+    assert prep.labels == ["push", "pull", "lift-left", "lift-right"]
+    assert prep.human_points.shape == (8, 3) and math.isfinite(prep.retargeting.residual_px)
+    for demo, plan in zip(demos, prep.plans, strict=True):
+        assert plan.targets.shape == (len(demo.hands.times), 6)
+        np.testing.assert_allclose(plan.joint_angles, plan.targets / 1000.0)
+    # Size by ranges: the human's whole size range lands on the robot's 5th..95th percentile of sizes.
+    sizes = np.concatenate([np.concatenate([d.hands.right[:, 2], d.hands.left[:, 2]]) for d in demos])
+    robot = np.concatenate(stub_stage2(tmp_path).workspace_samples)[:, 2]
+    mapped = prep.retargeting.size_gain * np.array([sizes.min(), sizes.max()]) + prep.retargeting.size_offset
+    np.testing.assert_allclose(mapped, np.percentile(robot, [5, 95]))
+    fitted = im.prepare_imitation(demos, stub_stage2(tmp_path), size_map="limit_points")
+    assert fitted.retargeting.size_gain == pytest.approx(fitted.size_fit[0])
+
+
+def test_targets_outside_the_workspace_are_clamped_and_counted(demos, tmp_path):
+    stage2 = stub_stage2(tmp_path, with_samples=False)
+    tiny = (np.array([[440, 240, 45], [460, 260, 55]], float), np.array([[180, 240, 45], [200, 260, 55]], float))
+    prep = im.prepare_imitation(demos, im.Stage2Model(**{**stage2.__dict__, "workspace_samples": tiny}))
+    for plan in prep.plans:
+        assert sum(plan.clamped.values()) > 0
+        assert np.all(plan.targets[:, 0] >= 440 - 1e-9) and np.all(plan.targets[:, 0] <= 460 + 1e-9)
+
+
+def test_score_and_write_results(demos, tmp_path):
+    prep = im.prepare_imitation(demos, stub_stage2(tmp_path))
+    rng = np.random.default_rng(1)
+    executed = []
+    for plan in prep.plans:
+        log = im.MarkerLog()
+        for t, row in zip(plan.times, plan.targets, strict=True):
+            noisy = row + rng.normal(0, 2.0, 6)
+            log.add(t, "red", noisy[:3])
+            log.add(t, "green", None if t == plan.times[2] else noisy[3:])
+        executed.append(im.executed_trajectory(log, plan.times, tolerance_s=0.01))
+    scores = im.score_imitation([e.features for e in executed], [p.targets for p in prep.plans], prep.labels)
+    report = im.write_results(tmp_path / "out", prep, executed, scores, extra={"note": "stub"})
+    assert report["every_diagonal_is_minimum"], np.round(scores.matrix, 2)
+    saved = json.loads((tmp_path / "out" / "dtw.json").read_text())
+    for key in (
+        "labels", "matrix", "matrix_pooled", "matrix_series", "nearest", "every_diagonal_is_minimum", "study_table3",
+        "retargeting", "clamped", "joint_clamped", "lost_markers", "samples", "files", "note",
+    ):  # fmt: skip
+        assert key in saved, key
+    assert saved["lost_markers"]["push"] == {"red": 0, "green": 1}
+    assert saved["study_table3"]["diagonal"]["lift-right"] == 2.69
+    assert saved["samples"]["pull"]["steps"] == len(prep.plans[1].times)
+    with open(tmp_path / "out" / "dtw.csv", newline="") as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0][1:] == prep.labels and [r[0] for r in rows[1:]] == prep.labels
+    np.testing.assert_allclose(np.array([r[1:] for r in rows[1:]], float), scores.matrix, atol=1e-6)
+    for name in ("figure35.png", "figure36.png", "figure37.png", "trajectory_lift-left.csv"):
+        assert (tmp_path / "out" / name).stat().st_size > 0, name
+
+
+# -- the PONNET adapter ----------------------------------------------------------------------------------------------
+def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
+    from bhr_learning.ponnet import Ponnet
+
+    joints = [f"j{k}" for k in range(6)]
+    inverse = Ponnet(list(im.FEATURES), joints, hidden=8, seed=1)
+    inverse.output_std = np.full(6, 10.0)  # untrained: outputs of several rad, so clamping shows
+    forward = Ponnet(joints, list(im.FEATURES), hidden=8, seed=2)
+    lower, upper = np.full(6, -0.5), np.full(6, 0.5)
+    targets = np.random.default_rng(0).normal(size=(12, 6))
+    plain = im.PonnetInverseModel(inverse, lower, upper, refine_steps=0)
+    q0 = plain.joint_angles(targets)
+    assert plain.last_clamped > 0 and np.all(q0 >= lower) and np.all(q0 <= upper)
+    refined = im.PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=100, smoothness=0.0)
+    q1 = refined.joint_angles(targets)
+    assert np.all(q1 >= lower) and np.all(q1 <= upper)
+    error = lambda q: np.mean((forward.predict(q) - targets) ** 2)  # noqa: E731
+    assert error(q1) < error(q0)
+    np.testing.assert_array_equal(q1, refined.joint_angles(targets))  # same inputs, same joints
+    with pytest.raises(im.ImitationError, match="forward model"):
+        im.PonnetInverseModel(inverse, lower, upper, refine_steps=10)
+
+
+# -- decoupled arms --------------------------------------------------------------------------------------------------
+ARM_JOINTS = ["r_shoulder_pitch", "l_shoulder_pitch", "r_shoulder_roll", "l_shoulder_roll", "r_elbow", "l_elbow"]
+RIGHT, LEFT = [0, 2, 4], [1, 3, 5]
+
+
+class WiredForward:
+    """A stub PONNET forward: each marker's features depend on one arm's joints only (``swap``: the other arm)."""
+
+    def __init__(self, swap: bool = False) -> None:
+        import torch
+
+        class Wired(torch.nn.Module):
+            def __init__(self) -> None:
+                super().__init__()
+                self.register_buffer("a", torch.tensor([[1.0, 0.3, -0.2], [0.4, -1.0, 0.5], [0.2, 0.6, 0.8]]))
+
+            def forward(self, z):
+                red, green = (LEFT, RIGHT) if swap else (RIGHT, LEFT)
+                return torch.cat([torch.tanh(z[:, red] @ self.a), torch.tanh(z[:, green] @ self.a)], dim=1)
+
+        self.input_names, self.output_names = tuple(ARM_JOINTS), im.FEATURES
+        self.input_mean, self.input_std = np.zeros(6), np.ones(6)
+        self.output_mean, self.output_std = np.zeros(6), np.ones(6)
+        self.network = Wired()
+
+
+def test_limbs_from_the_body_schema_else_the_robot_description(tmp_path):
+    from bhr_driver.robot_model import RobotDescription
+
+    robot = RobotDescription.load()
+    limbs, source = im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    assert source == "robot description arms"
+    assert limbs == (tuple(robot.arms["right"].joints), tuple(robot.arms["left"].joints))
+    # Stage 1's limbs are motor ids (config/robot.yaml: 1, 3, 5 = the right arm), in the schema's order.
+    (tmp_path / "body_schema.yaml").write_text(
+        "body_schema:\n  limbs:\n  - {name: limb_1, motors: [2, 4, 6]}\n  - {name: limb_2, motors: [1, 3, 5]}\n"
+    )
+    limbs, source = im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    assert source == "body_schema.yaml (stage 1)"
+    assert limbs == (
+        ("l_shoulder_pitch", "l_shoulder_roll", "l_elbow"),
+        ("r_shoulder_pitch", "r_shoulder_roll", "r_elbow"),
+    )
+    (tmp_path / "body_schema.yaml").write_text("body_schema:\n  limbs:\n  - {name: all, motors: [1, 2, 3, 4, 5, 6]}\n")
+    with pytest.raises(im.ImitationError, match=r"1 limb.*one limb per hand"):
+        im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    (tmp_path / "body_schema.yaml").write_text("body_schema:\n  limbs:\n  - {name: a, motors: [1, 99]}\n")
+    with pytest.raises(im.ImitationError, match=r"motor id\(s\) \[99\]"):
+        im.read_limbs(tmp_path, robot, ARM_JOINTS)
+
+
+def test_which_limb_drives_which_marker_is_found_from_the_forward_model():
+    limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
+    samples = np.random.default_rng(0).uniform(-1, 1, size=(40, 6))
+    straight = im.assign_arms(WiredForward(), limbs, samples, source="test")
+    assert straight.drives == {"red": 0, "green": 1}
+    # Wired the other way round (the red marker on the left hand), the data say so.
+    swapped = im.assign_arms(WiredForward(swap=True), limbs, samples, source="test")
+    assert swapped.drives == {"red": 1, "green": 0}
+    assert swapped.sensitivity[0, 0] == 0.0 and swapped.sensitivity[0, 1] > 0.1
+    with pytest.raises(im.ImitationError, match="moves both markers most"):
+        im.assign_arms(WiredForward(), (limbs[0][:2] + limbs[1], limbs[0][2:]), samples, source="test")
+
+
+@pytest.mark.parametrize("refine_steps", [0, 60])
+def test_decoupled_inverse_keeps_the_left_arm_when_only_the_right_target_changes(refine_steps):
+    from bhr_learning.ponnet import Ponnet
+
+    forward = WiredForward()
+    limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
+    arms = im.assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
+    inverse = Ponnet(list(im.FEATURES), ARM_JOINTS, hidden=8, seed=1)  # untrained: every output sees every input
+    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
+    targets = np.random.default_rng(1).uniform(-0.5, 0.5, size=(15, 6))
+    moved = targets.copy()
+    moved[:, :3] += 0.4  # the red (right-hand) target only
+    kwargs = {"forward": forward, "refine_steps": refine_steps, "smoothness": 0.1}
+    decoupled = im.PonnetInverseModel(inverse, lower, upper, arms=arms, **kwargs)
+    before, after = decoupled.joint_angles(targets), decoupled.joint_angles(moved)
+    np.testing.assert_array_equal(before[:, LEFT], after[:, LEFT])
+    assert np.abs(before[:, RIGHT] - after[:, RIGHT]).max() > 1e-3
+    coupled = im.PonnetInverseModel(inverse, lower, upper, **kwargs)
+    assert np.abs(coupled.joint_angles(targets)[:, LEFT] - coupled.joint_angles(moved)[:, LEFT]).max() > 1e-3
+    if refine_steps:
+        plain = im.PonnetInverseModel(inverse, lower, upper, arms=arms, forward=forward, refine_steps=0)
+        error = lambda q: np.mean((forward.network(torch_of(q)).numpy() - moved) ** 2)  # noqa: E731
+        assert error(after) < error(plain.joint_angles(moved))
+
+
+def torch_of(values: np.ndarray):
+    import torch
+
+    return torch.as_tensor(values, dtype=torch.float32)
+
+
+# -- bad input --------------------------------------------------------------------------------------------------------
+GOOD = demo_bvh("push", 0)
+
+
+def _truncated() -> str:
+    return GOOD[: len(GOOD) // 2]
+
+
+def _nan() -> str:
+    lines = GOOD.splitlines()
+    lines[-1] = " ".join(["nan", *lines[-1].split()[1:]])
+    return "\n".join(lines) + "\n"
+
+
+def _zero_frames() -> str:
+    head = GOOD.split("MOTION")[0]
+    return head + "MOTION\nFrames: 0\nFrame Time: 0.008333\n"
+
+
+def _no_hands() -> str:
+    return GOOD.replace("LeftHand", "LeftPaw").replace("RightHand", "RightPaw")
+
+
+@pytest.mark.parametrize(
+    ("make", "expected"),
+    [
+        (_truncated, r"expected|truncated"),
+        (_nan, r"finite"),
+        (_zero_frames, r"0 frames"),
+        (_no_hands, r"(?i)hand"),
+        (lambda: "HIERARCHY\nROOT Hips\n{\n", r"expected"),
+    ],
+    ids=["truncated", "nan", "zero-frames", "no-hand-joints", "malformed"],
+)
+def test_bad_bvh_is_one_error_naming_the_file(tmp_path, make, expected):
+    path = tmp_path / "bad_motion.bvh"
+    path.write_text(make())
+    with pytest.raises(im.ImitationError, match=expected) as info:
+        im.read_demonstrations([path])
+    assert "bad_motion.bvh" in str(info.value) and "\n" not in str(info.value).strip()
+
+
+def test_missing_bvh_file_and_bad_scale(tmp_path):
+    with pytest.raises(im.ImitationError, match=r"nowhere\.bvh: no such BVH file"):
+        im.read_demonstrations([tmp_path / "nowhere.bvh"])
+    with pytest.raises(im.ImitationError, match="scale"):
+        im.read_demonstrations([tmp_path / "x.bvh"], scale="furlong")
+    with pytest.raises(im.ImitationError, match="no BVH files"):
+        im.read_demonstrations([])
+
+
+def test_missing_stage2_files_say_to_run_stage_2(tmp_path):
+    with pytest.raises(im.ImitationError, match=r"ponnet_inverse.json.*run stage 2 first"):
+        im.load_stage2(tmp_path)
+    with pytest.raises(im.ImitationError, match=r"does not exist; run stage 2 first"):
+        im.load_stage2(tmp_path / "absent")
+    assert len(LIMIT_POINT_NAMES) == 8
