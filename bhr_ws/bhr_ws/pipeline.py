@@ -241,38 +241,63 @@ def wait_exit(graph: Any, proc: Any, timeout: float, relays: tuple[LogRelay, ...
     return proc.returncode
 
 
-def wait_output(proc: Any, texts: list[str], timeout: float) -> None:
+def wait_output(proc: Any, texts: list[str], timeout: float, graph: Any = None) -> None:
+    """Wait until ``proc`` has logged every text; fail early if it (or any other child of ``graph``) died."""
     from bhr_ws.graph import GraphError
 
     deadline = time.monotonic() + timeout
     while not all(t in proc.stderr() + proc.stdout() for t in texts):
+        if graph is not None:
+            graph.check_alive()
         if not proc.alive() or time.monotonic() > deadline:
             raise GraphError(f"{proc.name} did not log {texts}:\n{proc.stderr()[-2000:]}")
         time.sleep(0.05)
 
 
-def start_robot(graph: Any, options: DemoOptions, scene: str, rate_hz: float) -> dict[str, Any]:
+def start_robot(
+    graph: Any,
+    *,
+    robot: str = "sim",
+    rtf: float = 2.0,
+    port: str = "/dev/ttyUSB0",
+    camera: str = "0",
+    scene: str = "sit",
+    rate_hz: float = 10.0,
+    seed: int = 0,
+) -> dict[str, Any]:
     """Driver and camera of either robot; returns the parameters every other node needs (sim time or not).
 
     The simulated robot is ``ax12_sim`` serving Protocol 1.0 bytes on a pty (and ``/clock``, and the ground truth
     the camera renders from), with ``dynamixel_driver`` on that pty exactly as on a USB adapter.
     """
-    if options.sim:
+    if robot == "sim":
         timing = {"use_sim_time": True}
         port_file = graph.work_dir / "ax12_sim.port"
         port_file.unlink(missing_ok=True)
         sim = graph.start(
             "ax12_sim",
-            {"port_file": str(port_file), "real_time_factor": options.rtf, "publish_clock": True, "seed": options.seed},
+            {"port_file": str(port_file), "real_time_factor": float(rtf), "publish_clock": True, "seed": seed},
         )
-        port = wait_for_file(port_file, sim, 30.0)
-        graph.start("dynamixel_driver", {"port": port, **timing})
+        graph.start("dynamixel_driver", {"port": wait_for_file(port_file, sim, 30.0), **timing})
         graph.start("camera", {"source": "sim", "scene": scene, "rate_hz": rate_hz, **timing})
     else:
         timing = {}
-        graph.start("dynamixel_driver", {"port": options.port})
-        graph.start("camera", {"source": options.camera, "rate_hz": 30.0})
+        graph.start("dynamixel_driver", {"port": port})
+        graph.start("camera", {"source": camera, "rate_hz": 30.0})
     return timing
+
+
+def _start_robot(graph: Any, options: DemoOptions, scene: str, rate_hz: float) -> dict[str, Any]:
+    return start_robot(
+        graph,
+        robot=options.robot,
+        rtf=options.rtf,
+        port=options.port,
+        camera=options.camera,
+        scene=scene,
+        rate_hz=rate_hz,
+        seed=options.seed,
+    )
 
 
 def wait_for_file(path: Path, child: Any, timeout: float) -> str:
@@ -332,7 +357,7 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
     with NodeGraph(run / "processes" / "stage1") as graph:
         emit(f"stage 1: ROS domain {graph.domain_id}, node logs in {graph.work_dir}")
         # 12 frames/s of sim time: a fixation sample within 50 ms of every 125 ms babbling step.
-        timing = start_robot(graph, options, "crawl", 12.0)
+        timing = _start_robot(graph, options, "crawl", 12.0)
         graph.start("egomotion", timing)
         for bag_name, design in sessions:
             bag = run / "bags" / bag_name
@@ -340,7 +365,7 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
                 shutil.rmtree(bag)  # a repeated --stage 1 into the same folder records afresh
             topics = ["joint_states", "egomotion/fixation", "babble/trial"]
             recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing}, name=bag_name)
-            wait_output(recorder, [f"recording /{t} [" for t in ("joint_states", "egomotion/fixation")], 90)
+            wait_output(recorder, [f"recording /{t} [" for t in ("joint_states", "egomotion/fixation")], 90, graph)
             babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": options.seed}
             babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=f"babbler_{design}")
             relay = LogRelay(babbler, (r"trial \d+/\d+", r"babbling done"), emit, f"  babbler ({design}): ")
@@ -447,11 +472,11 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
     emit(f"stage 2: exploring {plan.poses} random poses, learning the limits from the servo load")
     with NodeGraph(run / "processes" / "stage2") as graph:
         emit(f"stage 2: ROS domain {graph.domain_id}, node logs in {graph.work_dir}")
-        timing = start_robot(graph, options, "sit", 10.0)
+        timing = _start_robot(graph, options, "sit", 10.0)
         graph.start("marker_tracker", timing)
         topics = ["joint_states", "joint_commands", "markers"]
         recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing})
-        wait_output(recorder, ["recording /joint_states [", "recording /markers ["], 90)
+        wait_output(recorder, ["recording /joint_states [", "recording /markers ["], 90, graph)
         explorer = graph.start("explorer", {"poses": plan.poses, "seed": options.seed, "out": str(run), **timing})
         relay = LogRelay(explorer, (r"pose \d+/\d+", r"stop", r"exploration finished"), emit, "  explorer: ")
         wait_exit(graph, explorer, 120 + 10 * plan.poses, (relay,))
