@@ -11,7 +11,7 @@ imitator:
     settle_s: 1.0               # rest at each motion's first pose before it starts
     max_speed: 1.5              # rad/s peak joint speed of the approach to each first pose
     marker_tolerance_s: 0.1     # largest distance between a step and the camera frame sampled for it
-    size_map: range             # human -> robot size: range (size ranges matched) or limit_points (fit on the 8)
+    size_map: local             # human -> robot size: local (within the sizes seen near each x, y), range, or limit_points
     dtw_scope: pooled           # z-score statistics pooled over all series, or per series
     refine_steps: 200           # refinement of PONNET's inverse through its forward model; 0 = the plain inverse
     decouple_arms: true         # each hand's target moves only its own limb (body_schema.yaml, else the robot's arms)

@@ -38,8 +38,14 @@ Decisions (measured on the simulated robot; see docs/design.md):
   settings where pooled passed all 6. dtw.json carries both matrices.
 - **Size map**: the 8 limit points are the extremes of x and y, so their sizes say nothing about how near
   the hands come: fitted on them, a push (whose hands mostly move in depth) maps to an almost constant size
-  (measured gain 0.5 px over the human's whole size range). ``size_map="range"`` (default) maps the human's
-  size range over all demonstrations onto the 5th..95th percentile of the robot's observed sizes
+  (measured gain 0.5 px over the human's whole size range). ``size_map="local"`` (default) asks, at each step,
+  for the human's size (as a fraction of that hand's range over all demonstrations) within the band of sizes the
+  robot's hand showed near the step's target (x, y) (:func:`_plan_local_sizes`): an arm reaches only a band of
+  depths at a given image position, and a global size asked where it is unreachable made the refinement trade
+  100+ px of y for a few px of size. Offline replays of three real demo run folders: the lifts' margins rose
+  from -0.06..0.12 to 0.09..0.33 (lift-left) and 0.12..0.33 to 0.71..1.12 (lift-right); push and pull stay
+  within the noise (push -0.16..0.15, pull 0.04..0.15), as with the global map. ``size_map="range"`` maps the
+  human's size range over all demonstrations onto the 5th..95th percentile of the robot's observed sizes
   (``ponnet_validation.csv``; the limit points' sizes when it is absent); ``"limit_points"`` is the fit on
   the 8 points. x and y always use the study's affine fit of the 8 limit points.
 - **Workspace**: each hand's bounding box of the observed exploration samples when ``ponnet_validation.csv``
@@ -100,6 +106,7 @@ from bhr_imitation.retarget import (
     fit_retargeting,
     limit_points,
     plan_imitation,
+    smooth,
 )
 
 __all__ = [
@@ -137,7 +144,7 @@ __all__ = [
 #: PONNET's feature order: red marker = right hand, green = left hand.
 FEATURES = ("x_red", "y_red", "s_red", "x_green", "y_green", "s_green")
 COLOURS = ("red", "green")
-SIZE_MAPS = ("range", "limit_points")
+SIZE_MAPS = ("local", "range", "limit_points")
 #: The study's Figures 35-37 (push, pull, lift) for the four standard motions.
 FIGURES = {"figure35": ("push",), "figure36": ("pull",), "figure37": ("lift-left", "lift-right")}
 #: The study's Table 3: DTW of the robot's motions (rows) against the human's (columns).
@@ -772,7 +779,7 @@ def prepare_imitation(
     demonstrations: Sequence[Demonstration],
     stage2: Stage2Model,
     *,
-    size_map: str = "range",
+    size_map: str = "local",
     smoothing: str = "moving_average",
     window: int = 5,
 ) -> Preparation:
@@ -795,7 +802,9 @@ def prepare_imitation(
         size_fit = fit_linear_1d(human_points[:, 2], stage2.robot_points[:, 2])
     except RetargetError as exc:
         raise ImitationError(f"cannot fit the retargeting from the human's limit points: {exc}") from None
-    if size_map == "range":
+    if size_map == "local" and samples is None:
+        size_map = "range"  # no observed samples to condition on: the global range map
+    if size_map in ("range", "local"):
         robot_sizes = np.concatenate(samples)[:, 2] if samples is not None else np.zeros(0)
         gain, offset = _range_size_map(demos, robot_sizes, stage2.robot_points)
         retargeting = dataclasses.replace(retargeting, size_gain=gain, size_offset=offset)
@@ -808,9 +817,52 @@ def prepare_imitation(
             )
     plans, clamped = [], []
     for demo in demos:
-        plans.append(plan_imitation(demo.hands, retargeting, stage2.inverse, smoothing=smoothing, window=window))
+        if size_map == "local":
+            plans.append(_plan_local_sizes(demo, demos, retargeting, stage2, samples, smoothing, window))
+        else:
+            plans.append(plan_imitation(demo.hands, retargeting, stage2.inverse, smoothing=smoothing, window=window))
         clamped.append(getattr(stage2.inverse, "last_clamped", 0))
     return Preparation(demos, plans, retargeting, human_points, size_map, size_fit, clamped)
+
+
+#: Observed samples around a target's (x, y) whose sizes bound the size asked for there (``size_map="local"``).
+LOCAL_SIZE_NEIGHBOURS = 8
+
+
+def _plan_local_sizes(
+    demo: Demonstration,
+    demos: Sequence[Demonstration],
+    retargeting: Retargeting,
+    stage2: Stage2Model,
+    samples: tuple[np.ndarray, np.ndarray],
+    smoothing: str,
+    window: int,
+) -> ImitationPlan:
+    """Plan one motion with each size target inside the sizes the robot showed near that target's (x, y).
+
+    A hand's apparent size and its image position are not independent for an arm: at a given (x, y) only a band
+    of depths is reachable. The size asked for is the human's size, as a fraction of that hand's range over all
+    demonstrations, placed in the band of sizes the robot's hand showed at its :data:`LOCAL_SIZE_NEIGHBOURS`
+    nearest observed positions (stage 2's held-out frames), so a push still shrinks and grows, but never asks
+    for a depth the arm cannot take where it is asked to be.
+    """
+    result = retargeting.apply(demo.hands.features(), smoothing=smoothing, window=window)
+    targets = result.targets.copy()
+    human = smooth(demo.hands.features(), smoothing, window)
+    for c, (cloud, column) in enumerate(zip(samples, (2, 5), strict=True)):
+        everything = np.concatenate([d.hands.features()[:, column] for d in demos])
+        low, span = everything.min(), max(np.ptp(everything), 1e-9)
+        fraction = np.clip((human[:, column] - low) / span, 0.0, 1.0)
+        distance = np.linalg.norm(targets[:, None, 3 * c : 3 * c + 2] - cloud[None, :, :2], axis=2)
+        nearest = np.argsort(distance, axis=1)[:, : min(LOCAL_SIZE_NEIGHBOURS, len(cloud))]
+        sizes = cloud[nearest, 2]
+        lo, hi = sizes.min(axis=1), sizes.max(axis=1)
+        targets[:, column] = smooth((lo + fraction * (hi - lo))[:, None], smoothing, window)[:, 0]
+    names = tuple(stage2.inverse.joint_names)
+    angles = np.asarray(stage2.inverse.joint_angles(targets), dtype=np.float64)
+    if not np.isfinite(angles).all():
+        raise ImitationError(f"{demo.label}: the inverse model returned non-finite joint angles")
+    return ImitationPlan(demo.hands.times.copy(), targets, angles, names, result.clamped_counts)
 
 
 def _with_size_range(workspace: HandWorkspace, gain: float, offset: float, demos: Sequence[Demonstration]):

@@ -124,7 +124,7 @@ class Imitator(Node):
                 "Largest distance between a step and the camera frame sampled for it (s)", float_range=(0.001, 1.0)
             ),
         ).value
-        size_map = p("size_map", "range", descriptor(f"Human -> robot size map: {' or '.join(SIZE_MAPS)}")).value
+        size_map = p("size_map", "local", descriptor(f"Human -> robot size map: {' or '.join(SIZE_MAPS)}")).value
         scope = p("dtw_scope", "pooled", descriptor(f"DTW z-score statistics: {' or '.join(SCOPES)}")).value
         refine_steps = p(
             "refine_steps",

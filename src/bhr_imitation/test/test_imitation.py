@@ -131,6 +131,26 @@ def test_prepare_fits_once_over_all_demonstrations(demos, tmp_path):
     assert fitted.retargeting.size_gain == pytest.approx(fitted.size_fit[0])
 
 
+def test_local_size_map_asks_only_for_sizes_seen_near_each_position(demos, tmp_path):
+    """Right hand: sizes 30-32 px were seen left of x = 450, 60-62 px right of it; the asked size follows that."""
+    stage2 = stub_stage2(tmp_path)
+    rng = np.random.default_rng(4)
+    x = rng.uniform(300, 600, 400)
+    right = np.column_stack([x, rng.uniform(20, 470, 400), np.where(x < 450, 30, 60) + rng.uniform(0, 2, 400)])
+    stage2 = im.Stage2Model(**{**stage2.__dict__, "workspace_samples": (right, stage2.workspace_samples[1])})
+    prep = im.prepare_imitation(demos, stage2, size_map="local")
+    targets = np.vstack([plan.targets for plan in prep.plans])
+    assert np.all(targets[:, 2] >= 30 - 1e-9) and np.all(targets[:, 2] <= 62 + 1e-9)
+    far_left, far_right = targets[:, 0] < 400, targets[:, 0] > 500
+    assert far_left.any() and far_right.any()
+    # The asked size is smoothed in time, so a step just after a crossing of x = 450 may lie between the bands.
+    assert np.median(targets[far_left, 2]) <= 32 and np.median(targets[far_right, 2]) >= 60
+    assert np.all(targets[far_left, 2] < 45) and np.all(targets[far_right, 2] > 45)
+    # The global range map asks for the same sizes anywhere: some far-left steps get sizes never seen there.
+    ranged = np.vstack([plan.targets for plan in im.prepare_imitation(demos, stage2, size_map="range").plans])
+    assert np.any(ranged[ranged[:, 0] < 400, 2] > 32)
+
+
 def test_targets_outside_the_workspace_are_clamped_and_counted(demos, tmp_path):
     stage2 = stub_stage2(tmp_path, with_samples=False)
     tiny = (np.array([[440, 240, 45], [460, 260, 55]], float), np.array([[180, 240, 45], [200, 260, 55]], float))
