@@ -36,7 +36,7 @@ _PLAN = re.compile(r"(\d+) motions: .*?; ([\d.]+) s of commands")
 _ETA = re.compile(r"ETA (\d+) s")
 
 
-class ImitationRunError(RuntimeError):
+class ImitationRunError(GraphError):
     """The imitation did not complete (a child died, a deadline passed, the imitator failed); the message says why."""
 
 

@@ -954,12 +954,13 @@ def executed_trajectory(
 
     A step is lost for a colour when no frame of it lies within ``tolerance_s`` or the nearest one reported
     it lost. Lost steps are filled by linear interpolation over the step index between the nearest seen
-    steps (held at the ends) and flagged in :attr:`ExecutedTrajectory.lost`.
+    steps (held at the ends) and flagged in :attr:`ExecutedTrajectory.lost`. A marker hidden for the whole
+    motion is held where it was last seen before it (else first seen after it), every step flagged lost.
 
     Raises
     ------
     ImitationError
-        A marker was never seen during the motion (nothing to interpolate from).
+        A marker was never seen at all (no camera, or the hand never in view).
     """
     times = np.asarray(times, dtype=np.float64)
     if not tolerance_s > 0:
@@ -977,14 +978,23 @@ def executed_trajectory(
             near = np.abs(stamps[nearest] - times) <= tolerance_s
             sampled[near] = values[nearest[near]]
         missing = ~np.isfinite(sampled).all(axis=1)
-        if missing.all():
+        seen = np.isfinite(values).all(axis=1) if len(stamps) else np.zeros(0, dtype=bool)
+        if missing.all() and seen.any():
+            # Hidden for the whole motion (the arm itself occludes the hand when the forearm points away from
+            # the camera): every step is counted lost and the hand held where the camera last saw it (or,
+            # if only later, first saw it again).
+            earlier = np.flatnonzero(seen & (stamps <= times[0]))
+            index = earlier[-1] if len(earlier) else np.flatnonzero(seen)[0]
+            sampled[:] = values[index]
+        elif missing.all():
             raise ImitationError(
                 f"the {colour} marker was never seen during {label} ({log.count(colour)} observations in all, "
                 f"none within {tolerance_s} s of its {len(times)} steps): is the camera running and the hand in view?"
             )
         steps = np.arange(len(times))
-        for k in range(3):
-            sampled[missing, k] = np.interp(steps[missing], steps[~missing], sampled[~missing, k])
+        if not missing.all():
+            for k in range(3):
+                sampled[missing, k] = np.interp(steps[missing], steps[~missing], sampled[~missing, k])
         columns.append(sampled)
         lost.append(missing)
     return ExecutedTrajectory(times.copy(), np.hstack(columns), np.column_stack(lost))

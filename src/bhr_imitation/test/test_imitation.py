@@ -52,6 +52,14 @@ def test_a_marker_never_seen_is_an_error_naming_it():
         im.executed_trajectory(log, np.array([0.0, 0.1]), tolerance_s=0.05, label="push")
 
 
+def test_a_marker_hidden_for_the_whole_motion_is_held_where_last_seen_and_counted():
+    # Green seen at (5, 6, 7) before the motion, then reported lost at every frame of it.
+    log = log_of([(1.0, (1, 1, 1)), (1.1, (2, 2, 2))], [(0.5, (5, 6, 7)), (1.0, None), (1.1, None)])
+    executed = im.executed_trajectory(log, np.array([1.0, 1.1]), tolerance_s=0.05, label="pull")
+    np.testing.assert_array_equal(executed.features[:, 3:], [[5, 6, 7], [5, 6, 7]])
+    assert executed.lost_counts == {"red": 0, "green": 2}
+
+
 def test_command_velocities_reach_the_target_in_one_period():
     speed = im.command_velocities([1.0, 0.0, 0.5, 0.2], [0.5, 0.0, math.nan, 0.2 - 10.0], 0.125, ceiling=6.0)
     np.testing.assert_allclose(speed, [4.0, 0.1, 6.0, 6.0])  # 0.5 rad in 0.125 s; at least the floor; capped
