@@ -1114,7 +1114,7 @@ def plot_figures(out: Path, scores: ImitationScores) -> list[Path]:
                     ax.legend(fontsize=7, loc="upper right")
                 if row == 2:
                     ax.set_xlabel("control step")
-        fig.suptitle(f"{name}: human vs robot trajectories ({scores.scope} z-score) and their DTW alignment")
+        fig.suptitle(f"{name}: human vs robot ({scores.scope} z-score), DTW alignment links")
         path = out / f"{name}.png"
         fig.savefig(path, dpi=100)
         written.append(path)
