@@ -24,8 +24,6 @@ import numpy as np
 
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-RUNS = REPO_ROOT / "bhr_ws" / "runs"
 #: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
 #: machine renders and tracks 10 Hz at twice real time (stage 2 measured the same).
 CAMERA_RATE_HZ = 10.0
@@ -194,10 +192,11 @@ def run_imitation(
             raise ImitationRunError(str(exc)) from None
 
 
-def newest_run(runs: Path = RUNS) -> Path | None:
-    """The newest folder under ``runs`` that holds ``ponnet_inverse.json`` (None when there is none)."""
-    candidates = [p.parent for p in runs.glob("*/ponnet_inverse.json")] if runs.is_dir() else []
-    return max(candidates, key=lambda p: (p / "ponnet_inverse.json").stat().st_mtime, default=None)
+def newest_run() -> Path | None:
+    """The newest run folder under ``bhr_ws/runs`` that holds ``ponnet_inverse.json`` (None when there is none)."""
+    from bhr_ws.pipeline import latest_run
+
+    return latest_run("ponnet_inverse.json")
 
 
 def add_imitate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -217,18 +216,15 @@ def add_imitate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     return parser
 
 
-def _say(text: str) -> None:
-    print(f"[bhr {time.strftime('%H:%M:%S')}] {text}", flush=True)
-
-
 def cmd_imitate(args: argparse.Namespace) -> int:
     """Run ``bhr imitate``; returns the exit code."""
     from bhr_imitation.cli import format_matrix
+    from bhr_ws.pipeline import RUNS_DIR, say
 
     run = Path(args.run) if args.run else newest_run()
     if run is None:
         print(
-            f"bhr imitate: no run folder with stage 2's outputs under {RUNS}; run `bhr demo --stage 2` first",
+            f"bhr imitate: no run folder with stage 2's outputs under {RUNS_DIR}; run `bhr demo --stage 2` first",
             file=sys.stderr,
         )
         return 1
@@ -238,7 +234,7 @@ def cmd_imitate(args: argparse.Namespace) -> int:
     files = [Path(f).resolve() for f in args.files]
     try:
         report = run_imitation(
-            run, files, out=Path(args.out) if args.out else None, seed=args.seed, rtf=args.rtf, say=_say
+            run, files, out=Path(args.out) if args.out else None, seed=args.seed, rtf=args.rtf, say=say
         )
     except ImitationRunError as exc:
         print(f"bhr imitate: {exc}", file=sys.stderr)
@@ -265,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except KeyboardInterrupt:
-        _say("interrupted; every child process was stopped")
+        print("bhr imitate: interrupted; every child process was stopped", file=sys.stderr)
         return 130
 
 

@@ -52,6 +52,9 @@ from urllib.parse import quote
 
 import yaml
 
+from bhr_imitation import imitation as _imitation
+from bhr_learning import stage1 as _stage1
+
 __all__ = [
     "CHANCE",
     "EXPECTED",
@@ -66,19 +69,19 @@ __all__ = [
 REPORT_NAME = "report.html"
 VERDICTS = ("matched", "partly", "not matched", "not available")
 #: Chance level of the study's row score (two arms of three: 2 of the 5 other motors share the row's arm).
-CHANCE = 0.4
-#: What the study reports (kept here too, so the page shows the study's numbers even if a file lacks them).
-STUDY_K = 10
-STUDY_SILHOUETTE = 0.386
+CHANCE = _stage1.CHANCE
+#: What the study reports (from the stage modules, so the page shows the study's numbers even if a file lacks them).
+STUDY_K = _stage1.STUDY["silhouette_k"]
+STUDY_SILHOUETTE = _stage1.STUDY["silhouette_score"]
 #: How close a silhouette score must be to the study's to count as the same (the curve is flat: 0.38-0.44).
 SILHOUETTE_TOLERANCE = 0.02
-STUDY_LIMBS = [[1, 3, 5], [2, 4, 6]]
+STUDY_LIMBS = [_stage1.STUDY["limbs"]["right"], _stage1.STUDY["limbs"]["left"]]
 STUDY_PONNET = {"hidden": 100, "epochs": 1000}
 #: The study's Table 3: DTW of each robot motion against its own demonstration; the off-diagonal range.
-STUDY_TABLE3 = {"push": 1.22, "pull": 1.60, "lift-left": 1.62, "lift-right": 2.69}
-STUDY_TABLE3_OFF = (3.28, 9.12)
-#: Which motions the study's Figures 35-37 show.
-FIGURE_MOTIONS = {35: ["push"], 36: ["pull"], 37: ["lift-left", "lift-right"]}
+STUDY_TABLE3 = dict(_imitation.STUDY_TABLE3["diagonal"])
+STUDY_TABLE3_OFF = tuple(_imitation.STUDY_TABLE3["off_diagonal_range"])
+#: The study's Figures 35-37, by number.
+FIGURE_NUMBERS = [int(name.removeprefix("figure")) for name in _imitation.FIGURES]
 STAGE_NAMES = {
     "1": "Stage 1: limb affordance through motor babbling",
     "2": "Stage 2: self-exploration, learned limits and PONNET",
@@ -1437,23 +1440,13 @@ def _dtw_matrix(run: _Run) -> _Dtw | None:
 
 
 def figure_groups(labels: Sequence[str]) -> dict[int, list[str]]:
-    """The motions each of Figures 35-37 shows, by the imitator's rule (bhr_imitation.imitation.figure_groups).
-
-    The four standard motions: 35 = push, 36 = pull, 37 = lift-left + lift-right (the study's push, pull, lift).
-    Any other set: the motions in order, in three consecutive groups as equal as possible (the first groups one
-    larger); a figure with no motion is not written.
-    """
+    """The motions each of Figures 35-37 shows, by number: the imitator's rule
+    (:func:`bhr_imitation.imitation.figure_groups`), with labels instead of indices."""
     labels = list(labels)
-    if sorted(labels) == sorted(STUDY_TABLE3):
-        return {n: list(motions) for n, motions in FIGURE_MOTIONS.items()}
-    size, extra = divmod(len(labels), 3)
-    groups, start = {}, 0
-    for k, n in enumerate(FIGURE_MOTIONS):
-        count = size + (1 if k < extra else 0)
-        if count:
-            groups[n] = labels[start : start + count]
-        start += count
-    return groups
+    return {
+        int(name.removeprefix("figure")): [labels[i] for i in indices]
+        for name, indices in _imitation.figure_groups(labels).items()
+    }
 
 
 def _stage3(run: _Run) -> Markup:
@@ -1469,7 +1462,7 @@ def _stage3(run: _Run) -> Markup:
     parts.append(_guard(run, _table3, run, read))
     # Which figures to expect follows the imitated motions (the four standard ones when nothing says otherwise).
     groups = figure_groups(read.rows if read is not None else list(STUDY_TABLE3))
-    for n in FIGURE_MOTIONS:
+    for n in FIGURE_NUMBERS:
         if n in groups:
             parts.append(_guard(run, _figure35_37, run, read, n, groups[n]))
         elif run.exists(f"figure{n}.png"):
