@@ -63,8 +63,17 @@ def run_node(
         Releases hardware before the node is destroyed (e.g. torque off, port closed).
     """
     prog = Path(sys.argv[0]).name
-    # SIGTERM takes the same clean path as Ctrl-C.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # SIGTERM takes the same clean path as Ctrl-C. The signal is remembered: when it lands while rclpy is inside
+    # a C++ call (taking a message), pybind11 turns the KeyboardInterrupt into a RuntimeError ("Unable to
+    # convert call argument"), which after a signal is the interrupt, not a fault.
+    signalled: list[int] = []
+
+    def interrupt(signum: int, _frame: object) -> None:
+        signalled.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, interrupt)
     rclpy.init(args=args)
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     node = None
@@ -78,6 +87,9 @@ def run_node(
         failed = True
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if not signalled:
+            raise
     finally:
         executor.shutdown(timeout_sec=2.0)
         if node is not None:
