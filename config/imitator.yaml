@@ -12,8 +12,11 @@ imitator:
     max_speed: 1.5              # rad/s peak joint speed of the approach to each first pose
     marker_tolerance_s: 0.1     # largest distance between a step and the camera frame sampled for it
     size_map: local             # human -> robot size: local (within the sizes seen near each x, y), range, or limit_points
-    dtw_scope: pooled           # z-score statistics pooled over all series, or per series
+    view_tilt_deg: 45.0         # the actor's view looks down at the hands like the robot's camera (0 = straight ahead)
+    dtw_normalisation: common   # common (one scale for every pixel axis), zscore (per axis), minmax or none
+    dtw_scope: pooled           # normalisation statistics pooled over all series, or per series
     refine_steps: 200           # refinement of PONNET's inverse through its forward model; 0 = the plain inverse
+    size_weight: 0.1            # size error against x and y error in the refinement (1 = alike)
     decouple_arms: true         # each hand's target moves only its own limb (body_schema.yaml, else the robot's arms)
     robot_description: ""       # "" = config/robot.yaml (arms; software limits when the run has no limits.yaml)
     start_timeout_s: 30.0       # wall seconds to wait for joint_states, markers and subscribers

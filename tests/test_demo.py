@@ -4,8 +4,7 @@ One quick demo (all three stages through the node graph, about 3 minutes on the 
 the module; the checks read its run folder:
 - stage 1: the body schema equals the simulated wiring (arms {1, 3, 5} and {2, 4, 6});
 - stage 2: the learned limits, the PONNET files, and the inverse through the world within the stage 2 bound;
-- stage 3: the DTW matrix of robot vs human motions: each lift demonstration nearest its own imitation, and the
-  strict Table 3 check (every diagonal the minimum of its row and column) reported, XFAIL when push and pull swap;
+- stage 3: the DTW matrix of robot vs human motions: Table 3, every diagonal the minimum of its row and column;
 - the report exists and every image it shows is in the run folder; run.json says every stage finished.
 A second test interrupts a demo with SIGINT (Ctrl-C) during stage 1 and checks that every child is gone, the bag
 was finalised, and the run folder says what is missing.
@@ -146,12 +145,10 @@ def test_ponnet_reaches_its_targets_through_the_world(quick_run):
 
 
 def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
-    """Table 3: the lifts are recognised every time; push vs pull is within the run-to-run noise (XFAIL if missed).
+    """Table 3: every robot motion is nearest its own demonstration, in its row and in its column.
 
-    Measured on real demo runs and offline replays of their stage-2 outputs: both lifts' demonstrations are
-    always nearest their own imitation (column margins 20-40 %), while the push and pull imitations, whose hands
-    move mostly in depth, differ from each other by 1-13 % and swap in some runs (offline replay margins -0.07
-    to 0.12). A miss of the strict check is reported as XFAIL with the matrix, not hidden.
+    Measured on offline replays of six real demo run folders (docs/design.md, stage 3): the smallest margin
+    (nearest other entry of the row or column over the diagonal, - 1) was 0.24 (pull), the lifts' 1.7 or more.
     """
     run, _ = quick_run
     table = json.loads((run / "dtw.json").read_text())
@@ -162,12 +159,10 @@ def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
     assert (run / "dtw.csv").is_file()
     for figure in ("figure35", "figure36", "figure37"):
         assert (run / f"{figure}.png").is_file(), figure
-    for lift in (2, 3):
-        assert np.argmin(matrix[:, lift]) == lift, f"{labels[lift]} column: {np.round(matrix[:, lift], 2)}"
-    strict = all(np.argmin(matrix[i]) == i and np.argmin(matrix[:, i]) == i for i in range(4))
-    assert strict == table["every_diagonal_is_minimum"]
-    if not strict:
-        pytest.xfail(f"Table 3 diagonal not minimal in every row and column:\n{np.round(matrix, 2)}")
+    for i, label in enumerate(labels):
+        assert np.argmin(matrix[i]) == i, f"robot {label} row: {np.round(matrix[i], 2)}"
+        assert np.argmin(matrix[:, i]) == i, f"human {label} column: {np.round(matrix[:, i], 2)}"
+    assert table["every_diagonal_is_minimum"]
 
 
 def test_the_report_shows_every_figure(quick_run):

@@ -29,7 +29,7 @@ BANDAI = ("raise-up-left-hand", "raise-up-right-hand", "wave-right-hand")
 def print_matrix(title: str, report: dict) -> None:
     from bhr_imitation.cli import format_matrix
 
-    print(f"{title} (rows robot, columns human, {report['scope']} z-score):")
+    print(f"{title} (rows robot, columns human, {report['scope']} {report.get('normalisation', 'zscore')} scale):")
     print(format_matrix(report["labels"], np.array(report["matrix"])))
 
 

@@ -239,7 +239,10 @@ def cmd_imitate(args: argparse.Namespace) -> int:
     except ImitationRunError as exc:
         print(f"bhr imitate: {exc}", file=sys.stderr)
         return 1
-    print(f"DTW (Euclidean local cost / path length K), robot (rows) vs human (columns), {report['scope']} z-score")
+    print(
+        "DTW (Euclidean local cost / path length K), robot (rows) vs human (columns), "
+        f"{report['scope']} {report.get('normalisation', 'zscore')} scale"
+    )
     print(format_matrix(report["labels"], np.array(report["matrix"])))
     study = STUDY_LINE.format(**{k.replace("-", "_"): v for k, v in report["study_table3"]["diagonal"].items()})
     print(f"{study}; every diagonal the minimum of its row and column here: {report['every_diagonal_is_minimum']}")

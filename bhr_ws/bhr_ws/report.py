@@ -1496,6 +1496,15 @@ def _diagonal_checks(
     return out
 
 
+def _normalisation_text(normalisation: Any, scope: str) -> str:
+    """How dtw.json's trajectories were normalised, in words (files without the key: per-axis z-scores)."""
+    if normalisation == "common":
+        return f"every axis centred and divided by one scale, all being image pixels ({scope} statistics)"
+    if normalisation in (None, "zscore"):
+        return f"trajectories z-scored per axis ({scope} statistics)"
+    return f"trajectories normalised by {normalisation} ({scope} statistics)"
+
+
 def _matrix_table(rows: list[str], cols: list[str], m: list[list[float]]) -> Markup:
     """The robot x human matrix: own demonstration shaded, each row's minimum outlined, the two checks."""
     checks = _diagonal_checks(rows, cols, m)
@@ -1584,7 +1593,7 @@ def _table3(run: _Run, read: _Dtw | None) -> Markup:
         tag(
             "p",
             f"Rows: the robot's executed motions; columns: {compared}"
-            + (f"; trajectories z-scored per axis ({scope} statistics)." if isinstance(scope, str) else "."),
+            + (f"; {_normalisation_text(data.get('normalisation'), scope)}." if isinstance(scope, str) else "."),
             cls="note",
         ),
         _matrix_table(rows, cols, m),

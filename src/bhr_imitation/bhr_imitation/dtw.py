@@ -19,7 +19,10 @@ Two implementations sit side by side:
 
 Before comparing, trajectories are normalised per axis (:func:`normalise`, as the study's Figures
 35-37 show them): ``"zscore"`` (subtract the mean, divide by the standard deviation; an axis with no
-spread is only centred), ``"minmax"`` (to [0, 1]) or ``"none"``. The statistics come from each series
+spread is only centred), ``"common"`` (subtract each axis's mean, divide every axis by one scale, the
+root mean square of the axes' standard deviations: for axes that share a unit, such as image pixels, so
+an axis that barely moves stays small instead of having its noise raised to unit variance),
+``"minmax"`` (to [0, 1]) or ``"none"``. The statistics come from each series
 alone (``scope="series"``: shape only, amplitude discarded) or from all the series compared together
 (``scope="pooled"``, the default: one scale per axis, so a still hand stays still next to a moving one
 and larger movements still count as larger).
@@ -33,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 METHODS = ("fast", "reference")
-NORMALISATIONS = ("zscore", "minmax", "none")
+NORMALISATIONS = ("zscore", "common", "minmax", "none")
 SCOPES = ("pooled", "series")
 
 
@@ -164,6 +167,9 @@ def normalise(series: Sequence[np.ndarray], method: str = "zscore", scope: str =
     def stats(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if method == "zscore":
             centre, spread = block.mean(axis=0), block.std(axis=0)
+        elif method == "common":
+            centre = block.mean(axis=0)
+            spread = np.full(block.shape[1], np.sqrt(np.mean(block.var(axis=0))))
         else:
             centre, spread = block.min(axis=0), np.ptp(block, axis=0)
         # An axis that never moves carries no shape: centre it and leave its (zero) spread alone.

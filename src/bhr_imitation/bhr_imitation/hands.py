@@ -16,13 +16,21 @@ The view frame (computed by :func:`view_frames`):
 Per hand, with ``p`` the hand's position relative to the eye:
 
 - ``x = p . r``  lateral position, positive to the actor's right (length units of the motion);
-- ``y = p . u``  height relative to the eyes, positive up;
+- ``y = p . (cos(t) u + sin(t) f)``  height in the view, positive up: with ``t = view_tilt_deg = 0`` the
+  height relative to the eyes; a view tilted down by ``t`` (a camera looking down at the hands, like the
+  robot's head camera) sees a hand that moves forward also rise in the view (see below);
 - ``size = L / max(|p|, 0.25 L)`` with ``L`` the actor's shoulder width in the first frame used. Like
   a marker's apparent size (proportional to 1 / distance for a pinhole camera) it grows as the hand
   comes closer to the eyes; dividing by the shoulder width makes it unit-free and actor-size-free (1.0 at
   a shoulder width from the eyes, about 0.5 at arm's length). The Euclidean distance is used rather
   than the depth along ``f`` because hands at the sides of the body have no depth, and the floor at
   ``0.25 L`` keeps a hand touching the face finite.
+
+Why a tilted view: a camera that looks straight ahead sees a hand pushed forward at chest height only
+shrink, while the robot's head camera, tilted down toward its hands, sees its own hand rise in the image as
+it reaches forward. Retargeting maps the human's x and y onto the robot's image x and y, so for a push to
+stay a visible movement the human's view must look down the way the robot's does. ``view_tilt_deg`` only
+turns the y axis; x and size do not depend on it.
 
 ``body_frame="per_frame"`` (default) rebuilds the frame at every frame, like a camera carried by the
 actor; ``"first"`` fixes origin and axes at the first frame used, like a camera left where the actor
@@ -31,6 +39,7 @@ stood. Trajectories are resampled to the robot's control period by linear interp
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -185,6 +194,7 @@ def hand_trajectories(
     body_frame: str = "per_frame",
     start_frame: int = 0,
     up: Sequence[float] = (0.0, 1.0, 0.0),
+    view_tilt_deg: float = 0.0,
 ) -> HandTrajectories:
     """The two hands' x, y, size in the actor's view, sampled every ``period`` seconds.
 
@@ -202,6 +212,8 @@ def hand_trajectories(
         Frames before it are dropped (CMU cgspeed files begin with an added T-pose frame: pass 1).
     up
         World up axis of the file.
+    view_tilt_deg
+        How far the view looks down from horizontal (degrees, -90..90); see the module docstring.
 
     Returns
     -------
@@ -209,6 +221,8 @@ def hand_trajectories(
     """
     if not (np.isfinite(period) and period > 0):
         raise ValueError(f"period must be a positive number of seconds, got {period}")
+    if not (np.isfinite(view_tilt_deg) and -90.0 <= view_tilt_deg <= 90.0):
+        raise ValueError(f"view_tilt_deg must be between -90 and 90 degrees, got {view_tilt_deg}")
     if body_frame not in BODY_FRAMES:
         raise ValueError(f"unknown body_frame {body_frame!r}; expected one of {', '.join(BODY_FRAMES)}")
     if not 0 <= start_frame < motion.frame_count:
@@ -235,10 +249,13 @@ def hand_trajectories(
     if reference < 1e-9:
         raise HandError(f"{motion.source}: the shoulders coincide in the first frame; cannot scale the size")
 
+    tilt = math.radians(view_tilt_deg)
+    view_up = math.cos(tilt) * axes[:, 1] + math.sin(tilt) * axes[:, 2]
+
     def view(hand: int) -> np.ndarray:
         rel = positions[:, hand] - origin
         x = np.einsum("fi,fi->f", rel, axes[:, 0])
-        y = np.einsum("fi,fi->f", rel, axes[:, 1])
+        y = np.einsum("fi,fi->f", rel, view_up)
         distance = np.maximum(np.linalg.norm(rel, axis=1), 0.25 * reference)
         return np.column_stack([x, y, reference / distance])
 

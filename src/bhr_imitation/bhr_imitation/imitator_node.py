@@ -37,10 +37,12 @@ from visualization_msgs.msg import ImageMarker
 
 from bhr_driver.node_utils import StartupError, descriptor, run_node
 from bhr_imitation.bvh import UNIT_SCALES
-from bhr_imitation.dtw import SCOPES
+from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.imitation import (
     COLOURS,
     SIZE_MAPS,
+    SIZE_WEIGHT,
+    VIEW_TILT_DEG,
     ImitationError,
     MarkerLog,
     command_velocities,
@@ -125,7 +127,24 @@ class Imitator(Node):
             ),
         ).value
         size_map = p("size_map", "local", descriptor(f"Human -> robot size map: {' or '.join(SIZE_MAPS)}")).value
-        scope = p("dtw_scope", "pooled", descriptor(f"DTW z-score statistics: {' or '.join(SCOPES)}")).value
+        scope = p("dtw_scope", "pooled", descriptor(f"DTW normalisation statistics: {' or '.join(SCOPES)}")).value
+        normalisation = p(
+            "dtw_normalisation",
+            "common",
+            descriptor(f"DTW normalisation: {' or '.join(NORMALISATIONS)} (common = one scale for every pixel axis)"),
+        ).value
+        view_tilt = p(
+            "view_tilt_deg",
+            VIEW_TILT_DEG,
+            descriptor("How far the actor's view looks down at the hands (degrees)", float_range=(-90.0, 90.0)),
+        ).value
+        size_weight = p(
+            "size_weight",
+            SIZE_WEIGHT,
+            descriptor(
+                "Weight of the size errors against x and y in the inverse's refinement", float_range=(0.0, 10.0)
+            ),
+        ).value
         refine_steps = p(
             "refine_steps",
             200,
@@ -157,6 +176,10 @@ class Imitator(Node):
             raise ImitatorError(f"parameter size_map: expected one of {', '.join(SIZE_MAPS)}, got {size_map!r}")
         if scope not in SCOPES:
             raise ImitatorError(f"parameter dtw_scope: expected one of {', '.join(SCOPES)}, got {scope!r}")
+        if normalisation not in NORMALISATIONS:
+            raise ImitatorError(
+                f"parameter dtw_normalisation: expected one of {', '.join(NORMALISATIONS)}, got {normalisation!r}"
+            )
         if isinstance(scale, bool) or not isinstance(scale, int | float | str):
             raise ImitatorError(f"parameter scale: expected a number or a unit name, got {scale!r}")
         self._run_dir = Path(run_dir) if run_dir else Path(os.environ.get("BHR_RUN_DIR") or Path.cwd())
@@ -170,19 +193,20 @@ class Imitator(Node):
                 raise ImitatorError(f"parameter bvh_files: no such file {', '.join(missing)}")
         try:
             # BVH first: a bad file is reported before the (slower) models load.
-            demos = read_demonstrations(paths, scale=scale, period=period) if paths else None
+            demos = read_demonstrations(paths, scale=scale, period=period, view_tilt_deg=view_tilt) if paths else None
             stage2 = load_stage2(
                 self._run_dir,
                 robot_description=robot_file or None,
                 refine_steps=refine_steps,
                 seed=seed,
                 decouple_arms=decouple,
+                size_weight=size_weight,
             )
             if demos is None:
                 from bhr_imitation.demos import write_demos
 
                 generated = write_demos(self._out / "demonstrations", seed)
-                demos = read_demonstrations(generated, scale="cm", period=period)
+                demos = read_demonstrations(generated, scale="cm", period=period, view_tilt_deg=view_tilt)
             self._prep = prepare_imitation(demos, stage2, size_map=size_map)
         except ImitationError as exc:
             raise ImitatorError(str(exc)) from None
@@ -191,6 +215,7 @@ class Imitator(Node):
         self._period = period
         self._settle = settle
         self._scope = scope
+        self._normalisation = normalisation
         self._names = list(self._prep.plans[0].joint_names)
         self._stage2 = stage2
         if stage2.arms is not None:
@@ -340,7 +365,11 @@ class Imitator(Node):
             self.get_logger().error(str(exc))
             raise SystemExit(1) from None
         scores = score_imitation(
-            [e.features for e in executed], [p.targets for p in self._prep.plans], self._prep.labels, scope=self._scope
+            [e.features for e in executed],
+            [p.targets for p in self._prep.plans],
+            self._prep.labels,
+            scope=self._scope,
+            normalisation=self._normalisation,
         )
         report = write_results(
             self._out,
@@ -362,7 +391,7 @@ class Imitator(Node):
             f"every diagonal the minimum of its row and column: {report['every_diagonal_is_minimum']}; "
             f"written to {self._out / 'dtw.json'}"
         )
-        print(f"DTW, robot (rows) vs human (columns), {self._scope} z-score:", flush=True)
+        print(f"DTW, robot (rows) vs human (columns), {self._scope} {self._normalisation} scale:", flush=True)
         print(format_matrix(self._prep.labels, scores.matrix), flush=True)
         rclpy.try_shutdown(context=self.context)
 

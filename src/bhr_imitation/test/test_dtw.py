@@ -96,8 +96,17 @@ def test_normalisations():
     np.testing.assert_allclose(mb[:, 0], [10 / 14, 1.0])
     pooled = np.vstack(normalise([a, b], "zscore", "pooled"))
     np.testing.assert_allclose(pooled.mean(axis=0), 0.0, atol=1e-12)
+    # One scale for both axes: the RMS of the standard deviations, sqrt((8/3 + 0) / 2), so the still axis
+    # stays still and the moving one keeps its size against it.
+    (ca,) = normalise([a], "common", "series")
+    np.testing.assert_allclose(ca[:, 0], [-np.sqrt(3), 0, np.sqrt(3)])
+    np.testing.assert_allclose(ca[:, 1], 0.0)
+    wide = np.column_stack([a[:, 0], 10 * a[:, 0]])
+    (cw,) = normalise([wide], "common", "pooled")
+    np.testing.assert_allclose(cw[:, 1], 10 * cw[:, 0])  # ratios between axes are kept
+    np.testing.assert_allclose(np.mean(cw.var(axis=0)), 1.0)
     np.testing.assert_array_equal(normalise([a], "none")[0], a)
-    with pytest.raises(ValueError, match="zscore, minmax, none"):
+    with pytest.raises(ValueError, match="zscore, common, minmax, none"):
         normalise([a], "l2")
     with pytest.raises(ValueError, match="pooled, series"):
         normalise([a], "zscore", "global")

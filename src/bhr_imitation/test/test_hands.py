@@ -66,6 +66,25 @@ def test_static_actor_hand_checked():
         hands.select("feet")
 
 
+def test_a_view_tilted_down_sees_a_forward_hand_rise():
+    # Right hand relative to the head: up -40, forward 40. Tilted down 45 degrees the view's up axis is
+    # (0, cos 45, sin 45): y = (-40 + 40) / sqrt 2 = 0; at 90 degrees y is the forward distance.
+    level = hand_trajectories(actor())
+    tilted = hand_trajectories(actor(), view_tilt_deg=45.0)
+    np.testing.assert_allclose(tilted.right[0], [20, 0, level.right[0, 2]], atol=1e-12)
+    np.testing.assert_allclose(hand_trajectories(actor(), view_tilt_deg=90.0).right[0, 1], 40, atol=1e-12)
+    # Pushed forward by 20: level, y does not change; tilted, the hand rises by 20 sin 45.
+    motion = actor()
+    pushed = motion.frames[0].copy()
+    pushed[left_hand_columns(motion)] = [0.0, -30.0, 60.0]
+    both = parse_bvh(format_bvh(motion.joints, np.array([motion.frames[0], pushed]), 0.125))
+    assert hand_trajectories(both).left[1, 1] == pytest.approx(-40)
+    rise = hand_trajectories(both, view_tilt_deg=45.0).left[:, 1]
+    assert rise[1] - rise[0] == pytest.approx(20 * np.sin(np.radians(45)))
+    with pytest.raises(ValueError, match="view_tilt_deg"):
+        hand_trajectories(actor(), view_tilt_deg=120.0)
+
+
 def test_size_grows_as_the_hand_comes_closer():
     motion = actor()
     far = motion.frames[0].copy()

@@ -146,7 +146,9 @@ def test_local_size_map_asks_only_for_sizes_seen_near_each_position(demos, tmp_p
     x = rng.uniform(300, 600, 400)
     right = np.column_stack([x, rng.uniform(20, 470, 400), np.where(x < 450, 30, 60) + rng.uniform(0, 2, 400)])
     stage2 = im.Stage2Model(**{**stage2.__dict__, "workspace_samples": (right, stage2.workspace_samples[1])})
-    prep = im.prepare_imitation(demos, stage2, size_map="local")
+    # A level view (no tilt) keeps the right hand's targets long on either side of x = 450.
+    level = im.read_demonstrations([d.path for d in demos], scale="cm", view_tilt_deg=0.0)
+    prep = im.prepare_imitation(level, stage2, size_map="local")
     targets = np.vstack([plan.targets for plan in prep.plans])
     assert np.all(targets[:, 2] >= 30 - 1e-9) and np.all(targets[:, 2] <= 62 + 1e-9)
     far_left, far_right = targets[:, 0] < 400, targets[:, 0] > 500
@@ -155,7 +157,7 @@ def test_local_size_map_asks_only_for_sizes_seen_near_each_position(demos, tmp_p
     assert np.median(targets[far_left, 2]) <= 32 and np.median(targets[far_right, 2]) >= 60
     assert np.all(targets[far_left, 2] < 45) and np.all(targets[far_right, 2] > 45)
     # The global range map asks for the same sizes anywhere: some far-left steps get sizes never seen there.
-    ranged = np.vstack([plan.targets for plan in im.prepare_imitation(demos, stage2, size_map="range").plans])
+    ranged = np.vstack([plan.targets for plan in im.prepare_imitation(level, stage2, size_map="range").plans])
     assert np.any(ranged[ranged[:, 0] < 400, 2] > 32)
 
 
@@ -220,6 +222,46 @@ def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
     np.testing.assert_array_equal(q1, refined.joint_angles(targets))  # same inputs, same joints
     with pytest.raises(im.ImitationError, match="forward model"):
         im.PonnetInverseModel(inverse, lower, upper, refine_steps=10)
+
+
+def test_size_weight_trades_the_size_error_for_x_and_y():
+    """A size the arm cannot take where it is asked: weighted less, the refinement keeps x and y instead."""
+    from bhr_learning.ponnet import Ponnet
+
+    joints = [f"j{k}" for k in range(6)]
+    inverse = Ponnet(list(im.FEATURES), joints, hidden=8, seed=1)
+    forward = Ponnet(joints, list(im.FEATURES), hidden=8, seed=2)
+    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
+    reachable = forward.predict(np.random.default_rng(3).uniform(-0.5, 0.5, (10, 6)))
+    targets = reachable.copy()
+    targets[:, [2, 5]] += 3.0 * forward.output_std[[2, 5]]  # three spreads off: out of reach
+    out = {}
+    for weight in (1.0, 0.1):
+        model = im.PonnetInverseModel(
+            inverse, lower, upper, forward=forward, refine_steps=150, smoothness=0.0, size_weight=weight
+        )
+        z = (forward.predict(model.joint_angles(targets)) - targets) / forward.output_std
+        out[weight] = (np.abs(z[:, [0, 1, 3, 4]]).mean(), np.abs(z[:, [2, 5]]).mean())
+    assert out[0.1][0] < out[1.0][0] and out[0.1][1] > out[1.0][1], out
+    with pytest.raises(ValueError, match="size_weight"):
+        im.PonnetInverseModel(inverse, lower, upper, forward=forward, size_weight=-1.0)
+
+
+def test_common_scale_keeps_a_barely_moving_size_small():
+    """Two motions told apart by x; the size axis holds only noise. Per-axis z-scores raise that noise to the
+    scale of x and blur the matrix; one scale for all pixel axes keeps it at its true, small size."""
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 30)
+    human = [np.column_stack([100 * t, 0 * t, 30 + 0 * t]), np.column_stack([100 * t**3, 0 * t, 30 + 0 * t])]
+    robot = [h + np.column_stack([rng.normal(0, 1, 30), rng.normal(0, 1, 30), rng.normal(0, 1.5, 30)]) for h in human]
+    common = im.score_imitation(robot, human, ["a", "b"])
+    per_axis = im.score_imitation(robot, human, ["a", "b"], normalisation="zscore")
+    assert common.normalisation == "common" and per_axis.normalisation == "zscore"
+    ratio = lambda m: min(m[0, 1], m[1, 0]) / max(m[0, 0], m[1, 1])  # noqa: E731
+    # Each robot motion nearest its own demonstration with the common scale, not with per-axis z-scores.
+    assert ratio(common.matrix) > 1.1 and ratio(per_axis.matrix) < 1.0, (common.matrix, per_axis.matrix)
+    with pytest.raises(ValueError, match="normalisation"):
+        im.score_imitation(robot, human, ["a", "b"], normalisation="l2")
 
 
 # -- decoupled arms --------------------------------------------------------------------------------------------------
