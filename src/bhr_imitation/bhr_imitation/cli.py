@@ -45,6 +45,16 @@ def _period(text: str) -> float:
     return value
 
 
+def _tilt(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected degrees, got {text!r}") from None
+    if not -90.0 <= value <= 90.0:
+        raise argparse.ArgumentTypeError(f"the view tilt must be between -90 and 90 degrees, got {text}")
+    return value
+
+
 def add_dtw_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``dtw`` subcommand to a ``bhr`` argument parser; it sets ``func`` to :func:`cmd_dtw`."""
     parser = subparsers.add_parser(
@@ -56,13 +66,19 @@ def add_dtw_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     parser.add_argument("files", nargs="+", metavar="FILE", help="BVH files (rows and columns, by file stem)")
     parser.add_argument("--hands", choices=["both", "right", "left"], default="both", help="hands compared")
     parser.add_argument(
-        "--normalisation", choices=NORMALISATIONS, default="zscore", help="per-axis normalisation before DTW"
+        "--normalisation",
+        choices=NORMALISATIONS,
+        default="zscore",
+        help="normalisation before DTW (zscore: per axis; the human's axes have different units)",
     )
     parser.add_argument("--scope", choices=SCOPES, default="pooled", help="normalisation statistics per file or pooled")
     parser.add_argument("--period", type=_period, default=DEFAULT_PERIOD_S, help="control period, s (default 0.125)")
     parser.add_argument("--scale", type=_scale, default=1.0, help="metres per file unit, or a unit name (cm, cmu, ...)")
     parser.add_argument("--start-frame", type=int, default=0, help="drop frames before this one (CMU T-pose: 1)")
     parser.add_argument("--body-frame", choices=BODY_FRAMES, default="per_frame", help="view frame per frame or fixed")
+    parser.add_argument(
+        "--view-tilt-deg", type=_tilt, default=0.0, help="how far the actor's view looks down, degrees (default 0)"
+    )
     parser.add_argument("--method", choices=METHODS, default="fast", help="dtaidistance (fast) or numpy reference")
     parser.add_argument("--json", metavar="PATH", help="also write the matrix as JSON")
     parser.add_argument("--csv", metavar="PATH", help="also write the matrix as CSV")
@@ -97,7 +113,11 @@ def cmd_dtw(args: argparse.Namespace) -> int:
             if not 0 <= args.start_frame < motion.frame_count:
                 raise BvhError(f"{path}: --start-frame {args.start_frame} is beyond its {motion.frame_count} frames")
             hands = hand_trajectories(
-                motion, period=args.period, body_frame=args.body_frame, start_frame=args.start_frame
+                motion,
+                period=args.period,
+                body_frame=args.body_frame,
+                start_frame=args.start_frame,
+                view_tilt_deg=args.view_tilt_deg,
             )
             series.append(hands.select(args.hands))
     except (BvhError, HandError, OSError) as exc:

@@ -47,18 +47,19 @@ Decisions (measured on the simulated robot; see docs/design.md):
   sizes there span about 3 px), so push and pull became movements of 10-30 px that the robot's tracking errors
   hid. The robot's head camera looks down at its hands, and sees a hand that reaches forward rise in the
   image; tilting the actor's view the same way gives the human's forward movement the same image direction.
-  Offline replays of six real demo run folders (smallest Table-3 margin per run, one-scale normalisation):
-  0 deg passed 1 of 6 (0.05 or less), 25 deg 5 of 6, 34 deg 5 of 6, 45 deg 6 of 6 (0.24-0.64), 60 deg 6 of 6
-  (0.13-1.7). 45 is the middle of the range that passes everywhere.
+  Offline replays of six real demo run folders (``python -m bhr_ws.replay``; Table 3 held in, smallest
+  margin per folder, one-scale normalisation, size weight 0.1): 0 deg 5 of 6 (-0.71, 0.00..0.33), 25 deg and
+  34 deg 5 of 6 (one folder's planned push hid the left hand behind its upper arm: -0.92 / -0.90), 45 deg 6 of
+  6 (0.24..1.03), 60 deg 6 of 6 (0.13..1.73). Table 3 held everywhere from 45 deg on, hence the default.
 - **Size map**: the 8 limit points are the extremes of x and y, so their sizes say nothing about how near
   the hands come: fitted on them, a push (whose hands mostly move in depth) maps to an almost constant size
   (measured gain 0.5 px over the human's whole size range). ``size_map="local"`` (default) asks, at each step,
   for the human's size (as a fraction of that hand's range over all demonstrations) within the band of sizes the
   robot's hand showed near the step's target (x, y) (:func:`_plan_local_sizes`): an arm reaches only a band of
   depths at a given image position, and a global size asked where it is unreachable made the refinement trade
-  100+ px of y for a few px of size. Offline replays of three real demo run folders: the lifts' margins rose
-  from -0.06..0.12 to 0.09..0.33 (lift-left) and 0.12..0.33 to 0.71..1.12 (lift-right); push and pull stay
-  within the noise (push -0.16..0.15, pull 0.04..0.15), as with the global map. ``size_map="range"`` maps the
+  100+ px of y for a few px of size. Offline replays of three real demo run folders (before the view tilt
+  and the common scale): the lifts' margins rose from -0.06..0.12 to 0.09..0.33 (lift-left) and 0.12..0.33 to
+  0.71..1.12 (lift-right); push and pull stayed within the noise, as with the global map. ``size_map="range"`` maps the
   human's size range over all demonstrations onto the 5th..95th percentile of the robot's observed sizes
   (``ponnet_validation.csv``; the limit points' sizes when it is absent); ``"limit_points"`` is the fit on
   the 8 points. x and y always use the study's affine fit of the 8 limit points.
@@ -127,10 +128,12 @@ from bhr_imitation.retarget import (
 )
 
 __all__ = [
+    "ASSIGNMENT_MARGIN",
     "BODY_SCHEMA_FILE",
     "COLOURS",
     "FEATURES",
     "FIGURES",
+    "SEEN_WEIGHT",
     "SIZE_MAPS",
     "SIZE_WEIGHT",
     "STUDY_TABLE3",
@@ -145,18 +148,21 @@ __all__ = [
     "Preparation",
     "Stage2Model",
     "assign_arms",
+    "choose_drives",
     "command_velocities",
     "executed_trajectory",
     "figure_groups",
     "limb_sensitivity",
     "load_stage2",
     "motion_labels",
+    "observed_sensitivity",
     "plot_figures",
     "prepare_imitation",
     "read_demonstrations",
     "read_limbs",
     "score_imitation",
     "table3_checks",
+    "table3_margins",
     "write_results",
 ]
 
@@ -185,6 +191,10 @@ SIZE_PERCENTILES = (5.0, 95.0)
 VIEW_TILT_DEG = 45.0
 #: Weight of the size errors against x and y in the inverse's refinement (see "Inverse refinement").
 SIZE_WEIGHT = 0.1
+#: The refinement keeps each limb within this distance (a fraction of the joints' ranges, Euclidean over the
+#: limb's joints) of a pose where stage 2 saw the hands, with this weight (see "Seen poses").
+SEEN_RADIUS = 0.05
+SEEN_WEIGHT = 10.0
 
 
 class ImitationError(RuntimeError):
@@ -328,6 +338,70 @@ def limb_sensitivity(forward: Any, limbs: Sequence[Sequence[str]], samples: np.n
     return effect
 
 
+def observed_sensitivity(
+    limbs: Sequence[Sequence[str]], joint_names: Sequence[str], joints: np.ndarray, features: np.ndarray
+) -> np.ndarray:
+    """RMS effect of each limb's joints on each marker's features, from a linear fit to observed samples.
+
+    Joints and features are standardised per column, every feature is fitted by least squares on all joints
+    at once (plus an intercept), and entry ``[c, l]`` is the root of the sum of squares of the coefficient
+    block (marker ``c``'s 3 features) x (limb ``l``'s joints): the same quantity as :func:`limb_sensitivity`
+    for a linear model.
+
+    Parameters
+    ----------
+    joints
+        (N, J) joint angles in ``joint_names`` order.
+    features
+        (N, 6) observed marker features in :data:`FEATURES` order.
+
+    Returns
+    -------
+    (2, L) array, rows :data:`COLOURS`.
+    """
+    q = np.asarray(joints, dtype=np.float64)
+    y = np.asarray(features, dtype=np.float64)
+    names = list(joint_names)
+
+    def z(a: np.ndarray) -> np.ndarray:
+        spread = a.std(axis=0)
+        return (a - a.mean(axis=0)) / np.where(spread > 1e-12, spread, 1.0)
+
+    design = np.column_stack([z(q), np.ones(len(q))])
+    coef, *_ = np.linalg.lstsq(design, z(y), rcond=None)
+    effect = np.zeros((len(COLOURS), len(limbs)))
+    for c in range(len(COLOURS)):
+        for li, limb in enumerate(limbs):
+            block = coef[[names.index(n) for n in limb]][:, 3 * c : 3 * c + 3]
+            effect[c, li] = math.sqrt(float((block**2).sum()))
+    return effect
+
+
+#: The best limb-to-marker assignment must beat the next one by this factor (summed effects), else ambiguous.
+ASSIGNMENT_MARGIN = 1.2
+
+
+def choose_drives(sensitivity: np.ndarray) -> tuple[dict[str, int], float]:
+    """The one-to-one marker -> limb assignment with the largest summed effect, and its ratio to the next best.
+
+    ``sensitivity`` is (2, L) (rows :data:`COLOURS`). The ratio is infinite when there is no other assignment.
+    """
+    import itertools
+
+    effect = np.asarray(sensitivity, dtype=np.float64)
+    totals = sorted(
+        (
+            (sum(effect[c, li] for c, li in enumerate(pick)), pick)
+            for pick in itertools.permutations(range(effect.shape[1]), 2)
+        ),
+        reverse=True,
+    )
+    best, pick = totals[0]
+    runner_up = totals[1][0] if len(totals) > 1 else 0.0
+    ratio = best / runner_up if runner_up > 0 else math.inf
+    return {colour: int(pick[c]) for c, colour in enumerate(COLOURS)}, float(ratio)
+
+
 def assign_arms(
     forward: Any,
     limbs: Sequence[Sequence[str]],
@@ -335,24 +409,38 @@ def assign_arms(
     *,
     source: str,
     samples_source: str = "given",
+    observed: np.ndarray | None = None,
 ) -> ArmAssignment:
-    """Find which limb drives which marker: the limb with the larger effect (:func:`limb_sensitivity`).
+    """Find which limb drives which marker: the one-to-one assignment with the larger effect (:func:`choose_drives`).
+
+    The effects come from a linear fit to the observed marker ``features`` at the explored ``samples``
+    (:func:`observed_sensitivity`) when ``observed`` ((N, 6), :data:`FEATURES` order, one row per sample) is
+    given, else from PONNET forward's Jacobian at ``samples`` (:func:`limb_sensitivity`). The data come first:
+    the explorer moves every joint at once along straight segments between poses, so along the data the
+    forward model cannot tell one joint's effect from another's that moved with it; its Jacobian credited the
+    right arm with more effect on the left hand than the left arm (a real run: green 3.03 vs 2.83), while a
+    linear fit over the samples of all segments separates them (own arm 0.45-0.59, other 0.08-0.17, six runs).
 
     Raises
     ------
     ImitationError
-        One limb has the largest effect on both markers (the forward model does not tell the hands apart).
+        No assignment beats the other by :data:`ASSIGNMENT_MARGIN` (the data do not tell the hands apart).
     """
-    sensitivity = limb_sensitivity(forward, limbs, samples)
-    drives = {colour: int(np.argmax(sensitivity[c])) for c, colour in enumerate(COLOURS)}
-    if drives["red"] == drives["green"]:
+    if observed is not None:
+        sensitivity = observed_sensitivity(limbs, forward.input_names, samples, observed)
+        how = f"{samples_source}, linear fit"
+    else:
+        sensitivity = limb_sensitivity(forward, limbs, samples)
+        how = f"{samples_source}, PONNET forward's Jacobian"
+    drives, ratio = choose_drives(sensitivity)
+    if ratio < ASSIGNMENT_MARGIN:
         raise ImitationError(
-            f"PONNET forward: limb {list(limbs[drives['red']])} moves both markers most (RMS effect red "
-            f"{np.round(sensitivity[0], 3).tolist()}, green {np.round(sensitivity[1], 3).tolist()} per limb "
-            f"{[list(limb) for limb in limbs]}); cannot tell which limb moves which hand (decouple_arms:=false "
+            f"cannot tell which limb moves which hand: RMS effect red {np.round(sensitivity[0], 3).tolist()}, green "
+            f"{np.round(sensitivity[1], 3).tolist()} per limb {[list(limb) for limb in limbs]} ({how}); the best "
+            f"assignment beats the other by only {ratio:.2f}x (need {ASSIGNMENT_MARGIN}x; decouple_arms:=false "
             "imitates with the coupled inverse)"
         )
-    return ArmAssignment(tuple(tuple(limb) for limb in limbs), source, drives, sensitivity, samples_source)
+    return ArmAssignment(tuple(tuple(limb) for limb in limbs), source, drives, sensitivity, how)
 
 
 class PonnetInverseModel:
@@ -373,6 +461,12 @@ class PonnetInverseModel:
         (z-scored by the forward model's statistics).
     size_weight : float
         Weight of each hand's size error against its x and y errors (1 = all three alike in z-scored units).
+    seen : (N, J) array, optional
+        Joint angles (inverse output order) of poses where stage 2 saw both hands; with ``seen_weight > 0`` the
+        refinement pays ``seen_weight * max(0, d - seen_radius)**2`` per step and limb, ``d`` the limb's
+        distance (in fractions of its joints' ranges) to the nearest seen pose.
+    seen_radius, seen_weight : float
+        See ``seen``.
     seed : int
         Seeds torch inside the refinement (Adam itself is deterministic; kept for bit-for-bit repeats).
     arms : ArmAssignment, optional
@@ -395,6 +489,9 @@ class PonnetInverseModel:
         seed: int = 0,
         arms: ArmAssignment | None = None,
         size_weight: float = SIZE_WEIGHT,
+        seen: np.ndarray | None = None,
+        seen_radius: float = SEEN_RADIUS,
+        seen_weight: float = SEEN_WEIGHT,
     ) -> None:
         if sorted(inverse.input_names) != sorted(FEATURES):
             raise ImitationError(f"the PONNET inverse takes {list(inverse.input_names)}, expected {list(FEATURES)}")
@@ -411,6 +508,16 @@ class PonnetInverseModel:
         if not (math.isfinite(size_weight) and size_weight >= 0):
             raise ValueError(f"size_weight must be a number >= 0, got {size_weight}")
         self.size_weight = float(size_weight)
+        if not (math.isfinite(seen_radius) and seen_radius >= 0 and math.isfinite(seen_weight) and seen_weight >= 0):
+            raise ValueError(f"seen_radius and seen_weight must be numbers >= 0, got {seen_radius}, {seen_weight}")
+        if seen is not None:
+            seen = np.asarray(seen, dtype=np.float64)
+            if seen.ndim != 2 or seen.shape[1] != len(inverse.output_names) or not len(seen):
+                raise ImitationError(
+                    f"seen poses: expected (N, {len(inverse.output_names)}) joint angles, got shape {seen.shape}"
+                )
+        self.seen = seen
+        self.seen_radius, self.seen_weight = float(seen_radius), float(seen_weight)
         if refine_steps and forward is None:
             raise ImitationError("refining the inverse needs PONNET's forward model (ponnet_forward.*)")
         if forward is not None and (
@@ -479,6 +586,8 @@ class PonnetInverseModel:
         weight = tensor([self.size_weight if f.startswith("s_") else 1.0 for f in FEATURES])
         hold = tensor(self._hold)
         own = {c: torch.as_tensor(mask) for c, mask in self._own.items()}
+        seen = tensor(self.seen) if self.seen is not None and self.seen_weight > 0 else None
+        limbs = list(own.values()) if own else [torch.ones(len(self.lower), dtype=torch.bool)]
         # A sigmoid keeps every joint strictly inside its limits whatever the steps do.
         fraction = np.clip((start - self.lower) / (self.upper - self.lower), 1e-3, 1 - 1e-3)
         with torch.random.fork_rng(devices=[]):
@@ -500,6 +609,13 @@ class PonnetInverseModel:
                         predicted = network((q - in_mean) / in_std)[:, out_order][:, 3 * c : 3 * c + 3]
                         error = weight[3 * c : 3 * c + 3] * (predicted - goal[:, 3 * c : 3 * c + 3]) ** 2
                         loss = loss + error.sum(dim=1).mean()
+                if seen is not None:
+                    # Stay near a pose where the hands were seen: where the forward model was fitted, and
+                    # not behind the robot's own arm (a hidden hand never entered the training data).
+                    for mask in limbs:
+                        gap = ((joints[:, None, mask] - seen[None, :, mask]) / span[mask]) ** 2
+                        nearest = torch.sqrt(gap.sum(dim=2).min(dim=1).values + 1e-12)
+                        loss = loss + self.seen_weight * (torch.relu(nearest - self.seen_radius) ** 2).mean()
                 if self.smoothness > 0 and len(joints) > 1:
                     # Per-step change in units of 1 % of each joint's range: keeps one elbow branch.
                     change = (joints[1:] - joints[:-1]) / (0.01 * span)
@@ -579,6 +695,7 @@ def load_stage2(
     seed: int = 0,
     decouple_arms: bool = True,
     size_weight: float = SIZE_WEIGHT,
+    seen_weight: float = SEEN_WEIGHT,
 ) -> Stage2Model:
     """Load a run folder's stage-2 outputs (see the module docstring).
 
@@ -589,8 +706,9 @@ def load_stage2(
         ``refine_steps > 0``; ``limits.yaml`` and ``ponnet_validation.csv`` when present).
     robot_description
         Robot description for the software limits when ``limits.yaml`` is absent (default config/robot.yaml).
-    refine_steps, smoothness, seed, size_weight
-        See :class:`PonnetInverseModel`.
+    refine_steps, smoothness, seed, size_weight, seen_weight
+        See :class:`PonnetInverseModel`; the seen poses are ``exploration_samples.csv``'s joints (else
+        ``ponnet_validation.csv``'s; neither: no seen-pose term).
     decouple_arms
         Find the limbs (:func:`read_limbs`: stage 1's ``body_schema.yaml``, else the robot description's arms)
         and which marker each drives (:func:`assign_arms`), and imitate with the arms decoupled (needs
@@ -648,8 +766,10 @@ def load_stage2(
     arms = None
     if decouple_arms:
         limbs, limbs_source = read_limbs(run, robot, names)
-        samples, samples_source = _joint_samples(run, forward, lower, upper, seed)
-        arms = assign_arms(forward, limbs, samples, source=limbs_source, samples_source=samples_source)
+        samples, observed, samples_source = _joint_samples(run, forward, lower, upper, seed)
+        arms = assign_arms(
+            forward, limbs, samples, source=limbs_source, samples_source=samples_source, observed=observed
+        )
     model = PonnetInverseModel(
         inverse,
         lower,
@@ -660,32 +780,58 @@ def load_stage2(
         seed=seed,
         arms=arms,
         size_weight=size_weight,
+        seen=_seen_poses(run, names),
+        seen_weight=seen_weight,
     )
     return Stage2Model(run, model, robot_points, lower, upper, source, _workspace_samples(run), arms)
 
 
-def _joint_samples(run: Path, forward: Any, lower: np.ndarray, upper: np.ndarray, seed: int) -> tuple[np.ndarray, str]:
-    """Explored joint samples for :func:`limb_sensitivity`: ``ponnet_validation.csv``'s joints, else drawn.
+#: Files with explored samples (joints + features), most rows first.
+SAMPLE_FILES = ("exploration_samples.csv", "ponnet_validation.csv")
 
-    Without the file, :data:`SENSITIVITY_SAMPLES` poses are drawn (seeded) from a normal distribution with the
-    forward model's training mean and standard deviation per joint, clipped to the limits.
-    """
-    names = list(forward.input_names)
-    path = run / "ponnet_validation.csv"
-    if path.is_file():
+
+def _sample_rows(run: Path, columns: Sequence[str]) -> tuple[np.ndarray, str] | None:
+    """Finite rows of ``columns`` from the first of :data:`SAMPLE_FILES` that has them all, or None."""
+    for name in SAMPLE_FILES:
+        path = run / name
+        if not path.is_file():
+            continue
         try:
             with path.open(encoding="utf-8") as handle:
                 header = handle.readline().strip().split(",")
-            if all(n in header for n in names):
-                rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)[:, [header.index(n) for n in names]]
-                rows = rows[np.isfinite(rows).all(axis=1)]
-                if len(rows) >= 8:
-                    return rows, f"{len(rows)} explored poses of ponnet_validation.csv"
-        except (OSError, ValueError) as exc:
-            raise ImitationError(f"{path}: cannot read the explored joint angles ({exc})") from None
+            if not all(c in header for c in columns):
+                continue
+            rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)[:, [header.index(c) for c in columns]]
+        except (OSError, ValueError, IndexError) as exc:
+            raise ImitationError(f"{path}: cannot read the explored samples ({exc})") from None
+        return rows[np.isfinite(rows).all(axis=1)], name
+    return None
+
+
+def _seen_poses(run: Path, names: Sequence[str]) -> np.ndarray | None:
+    found = _sample_rows(run, names)
+    return found[0] if found is not None and len(found[0]) else None
+
+
+def _joint_samples(
+    run: Path, forward: Any, lower: np.ndarray, upper: np.ndarray, seed: int
+) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """Explored samples for :func:`assign_arms`: ``(joints, observed features or None, description)``.
+
+    ``exploration_samples.csv``'s (else ``ponnet_validation.csv``'s) joints and marker features when it has
+    them for at least 4 rows per fitted coefficient (joints + intercept); else :data:`SENSITIVITY_SAMPLES`
+    poses drawn (seeded) from a normal distribution with the forward model's training mean and standard
+    deviation per joint, clipped to the limits, without features (the forward model's Jacobian is used).
+    """
+    names = list(forward.input_names)
+    found = _sample_rows(run, [*names, *FEATURES])
+    if found is not None and len(found[0]) >= 4 * (len(names) + 1):
+        rows, name = found
+        return rows[:, : len(names)], rows[:, len(names) :], f"{len(rows)} explored samples of {name}"
     rng = np.random.default_rng(seed)
     drawn = rng.normal(forward.input_mean, forward.input_std, size=(SENSITIVITY_SAMPLES, len(names)))
-    return np.clip(drawn, lower, upper), f"{SENSITIVITY_SAMPLES} poses drawn from PONNET forward's training statistics"
+    source = f"{SENSITIVITY_SAMPLES} poses drawn from PONNET forward's training statistics"
+    return np.clip(drawn, lower, upper), None, source
 
 
 def _workspace_samples(run: Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -1110,6 +1256,7 @@ def table3_checks(matrix: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
     row_min = [bool(all(matrix[i, i] < matrix[i, j] for j in range(n) if j != i)) for i in range(n)]
     column_min = [bool(all(matrix[i, i] < matrix[j, i] for j in range(n) if j != i)) for i in range(n)]
     off = matrix[~np.eye(n, dtype=bool)] if n > 1 else np.zeros(0)
+    margins = table3_margins(matrix)
     return {
         "nearest": nearest,
         "diagonal_is_row_minimum": dict(zip(labels, row_min, strict=True)),
@@ -1117,7 +1264,25 @@ def table3_checks(matrix: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
         "every_diagonal_is_minimum": bool(all(row_min) and all(column_min)),
         "diagonal": dict(zip(labels, (float(v) for v in np.diag(matrix)), strict=True)),
         "off_diagonal_range": [float(off.min()), float(off.max())] if off.size else None,
+        "margins": dict(zip(labels, (float(v) for v in margins), strict=True)),
     }
+
+
+def table3_margins(matrix: np.ndarray) -> np.ndarray:
+    """Per motion, how clearly its diagonal entry wins: the smallest other entry of its row or column over it, - 1.
+
+    Positive everywhere exactly when every diagonal entry is the minimum of its row and column; NaN for a
+    1 x 1 matrix (nothing to beat) and infinite for a zero diagonal entry.
+    """
+    matrix = np.asarray(matrix, dtype=np.float64)
+    n = len(matrix)
+    out = np.full(n, np.nan)
+    for i in range(n):
+        others = [matrix[i, j] for j in range(n) if j != i] + [matrix[j, i] for j in range(n) if j != i]
+        if others:
+            with np.errstate(divide="ignore"):
+                out[i] = min(others) / matrix[i, i] - 1.0
+    return out
 
 
 # -- files ---------------------------------------------------------------------------------------------------

@@ -40,6 +40,7 @@ from bhr_imitation.bvh import UNIT_SCALES
 from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.imitation import (
     COLOURS,
+    SEEN_WEIGHT,
     SIZE_MAPS,
     SIZE_WEIGHT,
     VIEW_TILT_DEG,
@@ -145,6 +146,14 @@ class Imitator(Node):
                 "Weight of the size errors against x and y in the inverse's refinement", float_range=(0.0, 10.0)
             ),
         ).value
+        seen_weight = p(
+            "seen_weight",
+            SEEN_WEIGHT,
+            descriptor(
+                "Weight keeping each limb near poses where stage 2 saw the hands (exploration_samples.csv); 0 = off",
+                float_range=(0.0, 1000.0),
+            ),
+        ).value
         refine_steps = p(
             "refine_steps",
             200,
@@ -201,6 +210,7 @@ class Imitator(Node):
                 seed=seed,
                 decouple_arms=decouple,
                 size_weight=size_weight,
+                seen_weight=seen_weight,
             )
             if demos is None:
                 from bhr_imitation.demos import write_demos

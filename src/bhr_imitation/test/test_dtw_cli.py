@@ -52,6 +52,10 @@ def test_options_change_the_comparison(demo_files, tmp_path):
     assert report["hands"] == "right" and report["normalisation"] == "none"
     assert report["samples"][0] < 20  # about 3 s at 0.25 s per sample
     assert main(["dtw", *files, "--method", "reference", "--body-frame", "first", "--scope", "series"]) == 0
+    level, tilted = tmp_path / "level.json", tmp_path / "tilted.json"
+    assert run(["dtw", *files, "--json", str(level)]) == 0
+    assert run(["dtw", *files, "--view-tilt-deg", "45", "--json", str(tilted)]) == 0
+    assert json.loads(level.read_text())["matrix"] != json.loads(tilted.read_text())["matrix"]
 
 
 def test_malformed_file_gives_its_error_and_exit_1(demo_files, tmp_path, capsys):
@@ -79,3 +83,5 @@ def test_bad_option_values_are_refused(demo_files):
         run(["dtw", str(demo_files[0]), "--period", "-1"])
     with pytest.raises(SystemExit):
         run(["dtw", str(demo_files[0]), "--scale", "parsec"])
+    with pytest.raises(SystemExit):
+        run(["dtw", str(demo_files[0]), "--view-tilt-deg", "95"])

@@ -75,6 +75,9 @@ def test_table3_checks_on_a_hand_made_matrix():
     assert checks["diagonal_is_column_minimum"] == {"a": False, "b": True, "c": True}
     assert not checks["every_diagonal_is_minimum"]
     assert checks["off_diagonal_range"] == [0.5, 4.0]
+    # a: nearest other 0.5 (its column) -> 0.5 / 1 - 1; b: 0.5 (its row) / 1.5 - 1; c: 3 / 2 - 1.
+    assert checks["margins"] == pytest.approx({"a": -0.5, "b": -2 / 3, "c": 0.5})
+    assert np.isnan(im.table3_margins(np.array([[1.0]])))[0]
 
 
 @pytest.mark.parametrize(
@@ -319,13 +322,39 @@ def test_which_limb_drives_which_marker_is_found_from_the_forward_model():
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
     samples = np.random.default_rng(0).uniform(-1, 1, size=(40, 6))
     straight = im.assign_arms(WiredForward(), limbs, samples, source="test")
-    assert straight.drives == {"red": 0, "green": 1}
-    # Wired the other way round (the red marker on the left hand), the data say so.
+    assert straight.drives == {"red": 0, "green": 1} and "Jacobian" in straight.samples
+    # Wired the other way round (the red marker on the left hand), the model says so.
     swapped = im.assign_arms(WiredForward(swap=True), limbs, samples, source="test")
     assert swapped.drives == {"red": 1, "green": 0}
     assert swapped.sensitivity[0, 0] == 0.0 and swapped.sensitivity[0, 1] > 0.1
-    with pytest.raises(im.ImitationError, match="moves both markers most"):
-        im.assign_arms(WiredForward(), (limbs[0][:2] + limbs[1], limbs[0][2:]), samples, source="test")
+
+
+def test_observed_samples_decide_over_the_forward_model():
+    """Red follows the right arm in the data; a forward model that says otherwise is not asked."""
+    limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
+    rng = np.random.default_rng(2)
+    q = rng.uniform(-1, 1, size=(60, 6))
+    mix = np.array([[200.0, 30.0, 2.0], [-40.0, 150.0, 1.0], [60.0, 90.0, -3.0]])
+    features = np.hstack([q[:, RIGHT] @ mix, q[:, LEFT] @ mix]) + rng.normal(0, 2.0, (60, 6))
+    arms = im.assign_arms(WiredForward(swap=True), limbs, q, source="test", samples_source="60 rows", observed=features)
+    assert arms.drives == {"red": 0, "green": 1} and arms.samples == "60 rows, linear fit"
+    # Standardised, each marker's own arm explains nearly everything, the other arm nothing.
+    assert arms.sensitivity[0, 0] > 0.9 and arms.sensitivity[1, 1] > 0.9
+    assert arms.sensitivity[0, 1] < 0.3 and arms.sensitivity[1, 0] < 0.3
+
+
+def test_the_limb_to_marker_assignment_is_one_to_one_and_must_be_clear():
+    # A real run's Jacobian effects: the right arm largest for both markers; one to one, right -> red wins,
+    # but only by 6.04 / 5.25 = 1.15, too close to call.
+    drives, ratio = im.choose_drives(np.array([[3.217, 2.218], [3.034, 2.826]]))
+    assert drives == {"red": 0, "green": 1} and ratio == pytest.approx(6.043 / 5.252)
+    drives, ratio = im.choose_drives(np.array([[0.31, 1.33], [1.63, 0.42]]))
+    assert drives == {"red": 1, "green": 0} and ratio == pytest.approx(2.96 / 0.73)
+    limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
+    q = np.random.default_rng(3).uniform(-1, 1, size=(60, 6))
+    same = np.hstack([q[:, RIGHT] + q[:, LEFT]] * 2)  # each marker moved alike by both arms
+    with pytest.raises(im.ImitationError, match="cannot tell which limb moves which hand"):
+        im.assign_arms(WiredForward(), limbs, q, source="test", observed=same)
 
 
 @pytest.mark.parametrize("refine_steps", [0, 60])

@@ -8,6 +8,8 @@ inverse (features -> joints) with :func:`bhr_learning.ponnet.fit_both`, and writ
 - ``ponnet_forward.safetensors`` + ``.json``, ``ponnet_inverse.safetensors`` + ``.json`` (weights, sidecars);
 - ``ponnet_validation.csv``: the held-out rows (the split both directions used) with joints and features,
   for checks such as the through-the-world test of the inverse;
+- ``exploration_samples.csv``: every row PONNET learned from (training and held-out), same columns: where the
+  robot has seen both hands (stage 3 keeps its arms near such poses);
 - ``ponnet_learning_curves.png``, ``ponnet_forward_predictions.png`` (held-out rows), ``ponnet_workspace.png``;
 - ``limit_points.yaml``: the robot's 8 limit points for stage 3 (:func:`bhr_learning.exploration.robot_limit_points`);
 - ``stage2_summary.json``: what :func:`learn_stage2` returns.
@@ -201,6 +203,16 @@ def learn_stage2(
         fmt="%.6f",
     )
     files["validation"] = str(validation_path)
+    samples_path = out / "exploration_samples.csv"
+    np.savetxt(
+        samples_path,
+        np.hstack([joints, markers]),
+        delimiter=",",
+        header=",".join([*names, *ponnet.FEATURES]),
+        comments="",
+        fmt="%.6f",
+    )
+    files["samples"] = str(samples_path)
     files["figures"] = [
         str(ponnet.plot_learning_curves(histories, out / "ponnet_learning_curves.png")),
         str(

@@ -129,6 +129,7 @@ def test_summary_counts_and_files(learned):
         "ponnet_inverse.safetensors",
         "ponnet_inverse.json",
         "ponnet_validation.csv",
+        "exploration_samples.csv",
         "limit_points.yaml",
         "stage2_summary.json",
         "ponnet_learning_curves.png",
@@ -139,6 +140,9 @@ def test_summary_counts_and_files(learned):
     assert json.loads((out / "stage2_summary.json").read_text())["samples"] == samples
     columns, rows = read_validation(out / "ponnet_validation.csv")
     assert columns[:6] == NAMES and columns[6:] == list(summary["features"]) and len(rows) == 48
+    all_columns, all_rows = read_validation(out / "exploration_samples.csv")
+    assert all_columns == columns and len(all_rows) == 240
+    np.testing.assert_allclose(all_rows[:, :6], joints, atol=1e-6)
     # The held-out rows are rows of the data (joints written with 6 decimals).
     assert np.abs(joints[:, None, :] - rows[None, :, :6]).max(axis=2).min(axis=0).max() < 1e-5
     # limits.yaml in the run folder is part of the summary.

@@ -1,0 +1,38 @@
+"""``python -m bhr_ws.replay``: stage 3 replayed offline on a run folder (quick stage-2 outputs from renderer truth)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from bhr_ws import replay
+
+
+def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys):
+    out = tmp_path / "replay.json"
+    assert replay.main([str(stage2_run), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "Table 3 held in" in printed and "margins" in printed
+    saved = json.loads(out.read_text())
+    assert saved["settings"]["view_tilt_deg"] == 45.0 and saved["failed"] == []
+    (result,) = saved["results"]
+    assert result["labels"] == ["push", "pull", "lift-left", "lift-right"]
+    matrix = np.array(result["matrix"])
+    assert matrix.shape == (4, 4) and np.isfinite(matrix).all()
+    # The margins are the matrix's own: positive everywhere exactly when the strict check holds.
+    assert all(v > 0 for v in result["margins"].values()) == result["every_diagonal_is_minimum"]
+    for i, label in enumerate(result["labels"]):
+        others = np.delete(np.concatenate([matrix[i], matrix[:, i]]), [i, 4 + i])
+        assert result["margins"][label] == np.float64(others.min() / matrix[i, i] - 1)
+    # Rendered poses that the model put where asked: the hands land within tens of pixels of the targets.
+    assert max(v for e in result["median_position_error_px"].values() for v in e.values()) < 40
+
+
+def test_a_folder_without_stage2_is_named_and_the_rest_still_replay(stage2_run, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert replay.main([str(empty), str(stage2_run)]) == 1
+    captured = capsys.readouterr()
+    assert str(empty) in captured.err and "run stage 2 first" in captured.err
+    assert "Table 3 held in" in captured.out and "of 1 run folders" in captured.out
