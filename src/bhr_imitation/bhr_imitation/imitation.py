@@ -82,12 +82,24 @@ Decisions (measured on the simulated robot; see docs/design.md):
   hand's error moves only its limb; joints of no hand's limb are held at the explored mean. The limbs are
   stage 1's body schema (motor ids -> joints through the robot description's ``servo_id``) when the run
   folder has ``body_schema.yaml``, else the robot description's arms. Which limb drives which marker is not
-  assumed: :func:`limb_sensitivity` takes PONNET forward's autograd Jacobian (z-scored units) at the explored
-  poses of ``ponnet_validation.csv`` (else 256 poses drawn from the forward model's training statistics),
-  and each marker goes to the limb with the larger RMS effect (one limb largest for both = an error). On the
-  real run the effect was red 2.18 (right limb) vs 1.10 (left), green 0.94 vs 2.33: the learned forward model
-  credits the other arm with about half the own arm's effect, which is why the coupling is cut by structure
-  rather than left for the models to sort out.
+  assumed: :func:`observed_sensitivity` fits the observed marker features of the explored samples
+  (``exploration_samples.csv``, else ``ponnet_validation.csv``) linearly on all joints at once, and the
+  one-to-one marker -> limb assignment with the larger summed effect wins if it beats the other by
+  :data:`ASSIGNMENT_MARGIN` (:func:`choose_drives`). Without samples, PONNET forward's autograd Jacobian
+  (:func:`limb_sensitivity`) at poses drawn from its training statistics stands in. The Jacobian came first
+  and failed a real run (seed 2: the right arm credited with more effect on the left hand, 3.03 vs 2.83,
+  stage 3 stopped): the explorer moves every joint at once along straight segments, so along the data the
+  model cannot tell one joint's effect from another's. The linear fit over all segments separates the arms in
+  every run folder measured (seven, 415-649 samples: own arm 1.31-1.72, other arm 0.18-0.41, the right
+  assignment's summed effect 4.0-8.5 times the other's). That the
+  learned forward model credits the other arm with a large effect at all is why the coupling is cut by
+  structure rather than left for the models to sort out.
+- **Seen poses** (``seen_weight``, default 10): the refinement pays for moving a limb further than 5 % of its
+  joints' ranges from the nearest pose where stage 2 saw the hands (``exploration_samples.csv``): there the
+  forward model was fitted, and a hand hidden behind the robot's own upper arm never entered its training
+  data. Offline replays of five real run folders: lost-marker steps 108 -> 83 (one folder's push 13 -> 0),
+  smallest margins 0.47 / 0.31 / 0.24 / 0.98 / 0.17 -> 0.36 / 0.41 / 0.22 / 0.51 / 0.20 (Table 3 held in all
+  five either way).
   Measured (offline replay of a real demo run folder: plan, render the commanded poses with the sit renderer,
   real MarkerTracker, score; margin = smallest off-diagonal of the row and column over the diagonal, - 1):
   coupled margins -0.09 / 0.06 / -0.18 / 0.09 (push / pull / lift-left / lift-right, fails); decoupled with
