@@ -113,6 +113,7 @@ EXPECTED: dict[str, list[str]] = {
         "ponnet_inverse.safetensors",
         "ponnet_inverse.json",
         "ponnet_validation.csv",
+        "exploration_samples.csv",
         "ponnet_learning_curves.png",
         "ponnet_forward_predictions.png",
         "ponnet_workspace.png",
@@ -1701,8 +1702,8 @@ def _figure35_37(run: _Run, read: _Dtw | None, number: int, motions: list[str]) 
     img = run.image(rel, "3", f"Figure {number}")
     what = " and ".join(motions)
     shows = (
-        f"Human demonstration vs the robot's imitation of {what}: both normalised trajectories (per axis) with the "
-        "DTW alignment links between them."
+        f"Human demonstration vs the robot's imitation of {what}: both normalised trajectories (as Table 3 "
+        "compared them) with the DTW alignment links between them."
     )
     standard = [k for k in motions if k in STUDY_TABLE3]
     if standard:
