@@ -147,11 +147,11 @@ def test_ponnet_reaches_its_targets_through_the_world(quick_run):
 def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
     """Table 3: every robot motion is nearest its own demonstration, in its row and in its column.
 
-    Measured through the node graph on eight real demo runs (docs/design.md, stage 3): Table 3 held in seven,
-    push and pull margins (nearest other entry of the row or column over the diagonal, - 1) 0.21-1.44. The
-    eighth is a known, detected failure: its push and pull plans hid the hands behind the upper arms for the
-    whole motion. A run whose hand was lost for most of a motion is therefore reported as XFAIL with its lost
-    counts; any other miss fails.
+    Measured through the node graph on eight real demo runs (docs/design.md, stage 3): Table 3 held in all
+    eight, push and pull margins (nearest other entry of the row or column over the diagonal, - 1) 0.17-1.44;
+    in one the first plans of push and pull hid the hands behind the upper arms and the robot's rehearsal (the
+    motion planned again away from there) is what held. A run whose hand is still lost for most of a motion
+    after the rehearsal is reported as XFAIL with its lost counts; any other miss fails.
     """
     run, _ = quick_run
     table = json.loads((run / "dtw.json").read_text())

@@ -6,9 +6,9 @@ the limit points, the simulated body's stops as ``limits.yaml`` and a validation
 :func:`bhr_learning.stage2.learn_stage2` writes them. One graph on loopback DDS on the simulation's clock (RTF 2):
 ``dynamixel_driver port:=sim``, ``camera source:=sim scene:=sit``, ``marker_tracker``, then the ``imitator`` with
 the Bandai Namco clips of ../shared/data/bvh (raise-up-left-hand, raise-up-right-hand, wave-right-hand): each
-clip's imitation must be nearest that clip (its row). Measured here: diagonal 2.90 / 1.48 / 1.79, each row's
-minimum. The study's Table 3 on the four generated demonstrations is checked where the whole study runs, on the
-quick demo's own stage-2 outputs (tests/test_demo.py).
+clip's imitation must be nearest that clip (its row). Measured here: diagonal 0.70 / 0.73 / 0.41, each row's
+and column's minimum. The study's Table 3 on the four generated demonstrations is checked where the whole study
+runs, on the quick demo's own stage-2 outputs (tests/test_demo.py).
 """
 
 from __future__ import annotations
@@ -52,6 +52,30 @@ def test_real_clips_are_each_nearest_themselves_when_imitated(ros_graph, stage2_
         assert (tmp_path / "bandai" / name).is_file(), name
     for label in report["labels"]:
         assert report["nearest"][label] == label, (label, report["nearest"])
+
+
+@needs_executables(*EXECUTABLES)
+def test_rehearsal_repeats_the_motions_that_lost_a_hand(ros_graph, stage2_run, tmp_path):
+    """With ``rehearse_lost_fraction:=0`` every motion that lost a marker at any step is planned again and repeated.
+
+    What is scored is the repeat; dtw.json names the rehearsed motions with their first-pass lost steps, and the
+    progress lines say so.
+    """
+    from bhr_ws.imitate import run_imitator, start_robot
+
+    start_robot(ros_graph, rtf=2.0)
+    lines: list[str] = []
+    report = run_imitator(
+        ros_graph, stage2_run, [], out=tmp_path / "rehearse", rtf=2.0, say=lines.append,
+        params={"rehearse_lost_fraction": 0.0},
+    )  # fmt: skip
+    rehearsal = report["rehearsal"]
+    print("rehearsed:", rehearsal, "scored lost steps:", report["lost_markers"])
+    assert rehearsal["lost_fraction"] == 0.0
+    for label, first in rehearsal["motions"].items():
+        assert label in report["labels"] and sum(first["lost_steps_first_pass"].values()) > 0, rehearsal
+    assert any("rehearsal:" in line for line in lines) == bool(rehearsal["motions"]), lines
+    assert report["every_diagonal_is_minimum"] in (True, False) and len(report["matrix"]) == 4
 
 
 @needs_executables(*EXECUTABLES)

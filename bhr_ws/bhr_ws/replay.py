@@ -39,10 +39,12 @@ from bhr_imitation.imitation import (
     MarkerLog,
     executed_trajectory,
     load_stage2,
+    lost_poses,
     prepare_imitation,
     read_demonstrations,
     score_imitation,
     table3_checks,
+    to_rehearse,
 )
 
 #: The standard demonstrations' files in a run folder (written there by the imitator).
@@ -61,6 +63,7 @@ class ReplaySettings:
     normalisation: str = "common"
     scope: str = "pooled"
     seed: int = 0
+    rehearse_lost_fraction: float = 0.5
 
 
 def demonstration_files(run: Path, bvh: list[Path] | None, seed: int, scratch: Path) -> list[Path]:
@@ -100,27 +103,45 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
     )
     prep = prepare_imitation(demos, stage2, size_map=settings.size_map)
     renderer, tracker = SitRenderer(), MarkerTracker()
-    executed, position_error = [], {}
-    # One log for all motions, one after the other, as the imitator keeps it: a marker hidden for a whole
-    # motion is then held where it was last seen (and counted lost), not an error.
-    log, offset, starts = MarkerLog(), 0.0, []
-    for plan in prep.plans:
-        tracker.reset()
-        starts.append(offset)
-        for t, angles in zip(plan.times, plan.joint_angles, strict=True):
-            found = tracker.update(renderer.render(dict(zip(plan.joint_names, angles, strict=True))).image)
-            for colour in COLOURS:
-                m = found.get(colour)
-                log.add(offset + float(t), colour, None if m is None else (m.x, m.y, m.size))
-        offset += float(plan.times[-1]) + 1.0
-    for label, plan, start in zip(prep.labels, prep.plans, starts, strict=True):
-        run_ = executed_trajectory(log, start + plan.times, tolerance_s=1e-6, label=label)
-        executed.append(run_)
+
+    def execute(plans: list) -> list:
+        # One log for all motions, one after the other, as the imitator keeps it: a marker hidden for a whole
+        # motion is then held where it was last seen (and counted lost), not an error.
+        log, offset, starts = MarkerLog(), 0.0, []
+        for plan in plans:
+            tracker.reset()
+            starts.append(offset)
+            for t, angles in zip(plan.times, plan.joint_angles, strict=True):
+                found = tracker.update(renderer.render(dict(zip(plan.joint_names, angles, strict=True))).image)
+                for colour in COLOURS:
+                    m = found.get(colour)
+                    log.add(offset + float(t), colour, None if m is None else (m.x, m.y, m.size))
+            offset += float(plan.times[-1]) + 1.0
+        return [
+            executed_trajectory(log, start + plan.times, tolerance_s=1e-6, label=label)
+            for label, plan, start in zip(prep.labels, plans, starts, strict=True)
+        ]
+
+    plans = list(prep.plans)
+    executed = execute(plans)
+    # The imitator's rehearsal: motions that lost a hand for most of their steps, planned again away from there.
+    again = to_rehearse(executed, settings.rehearse_lost_fraction) if settings.rehearse_lost_fraction < 1 else []
+    rehearsal = {}
+    if again:
+        stage2.inverse.avoid = lost_poses(plans, executed)
+        replanned = prepare_imitation(demos, stage2, size_map=settings.size_map)
+        stage2.inverse.avoid = None
+        for i in again:
+            rehearsal[prep.labels[i]] = {"lost_steps_first_pass": executed[i].lost_counts}
+            plans[i] = replanned.plans[i]
+        executed = execute(plans)
+    position_error = {}
+    for label, plan, run_ in zip(prep.labels, plans, executed, strict=True):
         err = np.linalg.norm((run_.features - plan.targets).reshape(-1, 2, 3)[:, :, :2], axis=2)
         position_error[label] = {c: float(np.median(err[:, k])) for k, c in enumerate(COLOURS)}
     scores = score_imitation(
         [e.features for e in executed],
-        [p.targets for p in prep.plans],
+        [p.targets for p in plans],
         prep.labels,
         scope=settings.scope,
         normalisation=settings.normalisation,
@@ -132,6 +153,7 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
         **table3_checks(scores.matrix, prep.labels),
         "lost_markers": {label: e.lost_counts for label, e in zip(prep.labels, executed, strict=True)},
         "median_position_error_px": position_error,
+        "rehearsal": rehearsal,
     }
 
 
@@ -151,6 +173,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--normalisation", choices=NORMALISATIONS, default="common", help="DTW normalisation")
     parser.add_argument("--scope", choices=SCOPES, default="pooled", help="normalisation statistics")
     parser.add_argument("--seed", type=int, default=0, help="seed of generated demonstrations and refinement")
+    parser.add_argument(
+        "--rehearse-lost-fraction", type=float, default=0.5, help="rehearse motions losing a hand longer (1 = never)"
+    )
     parser.add_argument("--json", type=Path, metavar="PATH", help="also write every result as JSON")
     return parser
 
@@ -167,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         normalisation=args.normalisation,
         scope=args.scope,
         seed=args.seed,
+        rehearse_lost_fraction=args.rehearse_lost_fraction,
     )
     results, failed = [], []
     np.set_printoptions(precision=2, suppress=True)

@@ -94,6 +94,15 @@ Decisions (measured on the simulated robot; see docs/design.md):
   assignment's summed effect 4.0-8.5 times the other's). That the
   learned forward model credits the other arm with a large effect at all is why the coupling is cut by
   structure rather than left for the models to sort out.
+- **Rehearsal** (the imitator's ``rehearse_lost_fraction``, default 0.5): a motion in which a hand was lost
+  for more than that fraction of its steps is planned again with the refinement kept
+  :data:`AVOID_RADIUS` away from every pose where that hand was lost (:func:`to_rehearse`,
+  :func:`lost_poses`, :attr:`PonnetInverseModel.avoid`) and performed again; the repeat is what is scored,
+  and dtw.json's ``rehearsal`` names the motions with their first-pass lost steps. The robot cannot know
+  beforehand that a pose hides its hand behind its own upper arm (those poses lie within 7 % of poses where
+  stage 2 saw the hands), but it sees it happen. A real run (seed 2) lost both hands through push and pull
+  (104 of 104 steps) and failed Table 3 (margins -0.23 / -0.10); rehearsed, 33 steps were lost and Table 3
+  held (0.17 / 0.20).
 - **Seen poses** (``seen_weight``, default 10): the refinement pays for moving a limb further than 5 % of its
   joints' ranges from the nearest pose where stage 2 saw the hands (``exploration_samples.csv``): there the
   forward model was fitted, and a hand hidden behind the robot's own upper arm never entered its training
@@ -141,6 +150,8 @@ from bhr_imitation.retarget import (
 
 __all__ = [
     "ASSIGNMENT_MARGIN",
+    "AVOID_RADIUS",
+    "AVOID_WEIGHT",
     "BODY_SCHEMA_FILE",
     "COLOURS",
     "FEATURES",
@@ -166,6 +177,7 @@ __all__ = [
     "figure_groups",
     "limb_sensitivity",
     "load_stage2",
+    "lost_poses",
     "motion_labels",
     "observed_sensitivity",
     "plot_figures",
@@ -175,6 +187,7 @@ __all__ = [
     "score_imitation",
     "table3_checks",
     "table3_margins",
+    "to_rehearse",
     "write_results",
 ]
 
@@ -207,6 +220,10 @@ SIZE_WEIGHT = 0.1
 #: limb's joints) of a pose where stage 2 saw the hands, with this weight (see "Seen poses").
 SEEN_RADIUS = 0.05
 SEEN_WEIGHT = 10.0
+#: After a rehearsal, the refinement keeps each limb this far (same units) from poses where its hand was lost,
+#: with this weight (see "Rehearsal").
+AVOID_RADIUS = 0.15
+AVOID_WEIGHT = 100.0
 
 
 class ImitationError(RuntimeError):
@@ -479,6 +496,13 @@ class PonnetInverseModel:
         distance (in fractions of its joints' ranges) to the nearest seen pose.
     seen_radius, seen_weight : float
         See ``seen``.
+
+    Attributes
+    ----------
+    avoid : dict, optional
+        Colour -> (N, J) joint angles where that hand was lost (a rehearsal, :func:`lost_poses`); the
+        refinement then pays ``AVOID_WEIGHT * max(0, AVOID_RADIUS - d)**2`` per step for the limb that drives
+        it, ``d`` its distance to the nearest such pose. None (default) = nothing to avoid.
     seed : int
         Seeds torch inside the refinement (Adam itself is deterministic; kept for bit-for-bit repeats).
     arms : ArmAssignment, optional
@@ -530,6 +554,7 @@ class PonnetInverseModel:
                 )
         self.seen = seen
         self.seen_radius, self.seen_weight = float(seen_radius), float(seen_weight)
+        self.avoid: dict[str, np.ndarray] | None = None
         if refine_steps and forward is None:
             raise ImitationError("refining the inverse needs PONNET's forward model (ponnet_forward.*)")
         if forward is not None and (
@@ -599,7 +624,11 @@ class PonnetInverseModel:
         hold = tensor(self._hold)
         own = {c: torch.as_tensor(mask) for c, mask in self._own.items()}
         seen = tensor(self.seen) if self.seen is not None and self.seen_weight > 0 else None
-        limbs = list(own.values()) if own else [torch.ones(len(self.lower), dtype=torch.bool)]
+        everything = torch.ones(len(self.lower), dtype=torch.bool)
+        limbs = list(own.values()) if own else [everything]
+        avoid = [
+            (own.get(colour, everything), tensor(poses)) for colour, poses in (self.avoid or {}).items() if len(poses)
+        ]
         # A sigmoid keeps every joint strictly inside its limits whatever the steps do.
         fraction = np.clip((start - self.lower) / (self.upper - self.lower), 1e-3, 1 - 1e-3)
         with torch.random.fork_rng(devices=[]):
@@ -628,6 +657,11 @@ class PonnetInverseModel:
                         gap = ((joints[:, None, mask] - seen[None, :, mask]) / span[mask]) ** 2
                         nearest = torch.sqrt(gap.sum(dim=2).min(dim=1).values + 1e-12)
                         loss = loss + self.seen_weight * (torch.relu(nearest - self.seen_radius) ** 2).mean()
+                for mask, poses in avoid:
+                    # Away from where this hand was lost in the rehearsal (behind the robot's own arm).
+                    gap = ((joints[:, None, mask] - poses[None, :, mask]) / span[mask]) ** 2
+                    nearest = torch.sqrt(gap.sum(dim=2).min(dim=1).values + 1e-12)
+                    loss = loss + AVOID_WEIGHT * (torch.relu(AVOID_RADIUS - nearest) ** 2).mean()
                 if self.smoothness > 0 and len(joints) > 1:
                     # Per-step change in units of 1 % of each joint's range: keeps one elbow branch.
                     change = (joints[1:] - joints[:-1]) / (0.01 * span)
@@ -1200,6 +1234,22 @@ def executed_trajectory(
         columns.append(sampled)
         lost.append(missing)
     return ExecutedTrajectory(times.copy(), np.hstack(columns), np.column_stack(lost))
+
+
+# -- rehearsal ---------------------------------------------------------------------------------------------
+def to_rehearse(executed: Sequence[ExecutedTrajectory], fraction: float) -> list[int]:
+    """Indices of the motions in which a hand was lost for more than ``fraction`` of the steps."""
+    return [i for i, run in enumerate(executed) if len(run.lost) and run.lost.mean(axis=0).max() > fraction]
+
+
+def lost_poses(plans: Sequence[ImitationPlan], executed: Sequence[ExecutedTrajectory]) -> dict[str, np.ndarray]:
+    """Per colour, the commanded joint angles of every step at which that marker was lost."""
+    return {
+        colour: np.vstack(
+            [plan.joint_angles[run.lost[:, c]] for plan, run in zip(plans, executed, strict=True)] or [np.zeros((0, 0))]
+        )
+        for c, colour in enumerate(COLOURS)
+    }
 
 
 # -- scores ------------------------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -49,9 +50,11 @@ from bhr_imitation.imitation import (
     command_velocities,
     executed_trajectory,
     load_stage2,
+    lost_poses,
     prepare_imitation,
     read_demonstrations,
     score_imitation,
+    to_rehearse,
     write_results,
 )
 
@@ -154,6 +157,15 @@ class Imitator(Node):
                 float_range=(0.0, 1000.0),
             ),
         ).value
+        self._rehearse_fraction = p(
+            "rehearse_lost_fraction",
+            0.5,
+            descriptor(
+                "A motion whose hand was lost for more than this fraction of its steps is planned again away "
+                "from where the hands were lost and repeated (the repeat is scored); 1 = never",
+                float_range=(0.0, 1.0),
+            ),
+        ).value
         refine_steps = p(
             "refine_steps",
             200,
@@ -218,6 +230,7 @@ class Imitator(Node):
                 generated = write_demos(self._out / "demonstrations", seed)
                 demos = read_demonstrations(generated, scale="cm", period=period, view_tilt_deg=view_tilt)
             self._prep = prepare_imitation(demos, stage2, size_map=size_map)
+            self._demos, self._size_map = demos, size_map
         except ImitationError as exc:
             raise ImitatorError(str(exc)) from None
         except OSError as exc:
@@ -248,6 +261,8 @@ class Imitator(Node):
         self._approach_end = 0.0
         self._step = 0
         self._step_times: list[list[float]] = [[] for _ in self._prep.plans]
+        self._queue = list(range(1, len(self._prep.plans)))  # motions after the first, in order
+        self._rehearsal: dict[str, Any] | None = None
         self._tail_started = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._created = self._steady.now()
@@ -346,22 +361,23 @@ class Imitator(Node):
                 self._step += 1
                 return
             self._announce("")
-            if self._motion + 1 < len(self._prep.plans):
-                self._begin_motion(self._motion + 1, now)
+            if self._queue:
+                self._begin_motion(self._queue.pop(0), now)
             else:
                 self._state, self._tail_started = "tail", self._steady.now()
                 self.get_logger().info("all motions done; waiting for the last camera frames")
             return
         if self._state == "tail":
-            last = self._step_times[-1][-1] + self._period + self._tolerance
+            last = max(t[-1] for t in self._step_times if t) + self._period + self._tolerance
             waited = (self._steady.now() - self._tail_started).nanoseconds * 1e-9
             if self._log.latest() >= last or waited > TAIL_TIMEOUT_S:
+                executed = self._executed()
+                if self._rehearsal is None and self._rehearse(executed, now):
+                    return
                 self._state = "done"
-                self._finish()
+                self._finish(executed)
 
-    def _finish(self) -> None:
-        from bhr_imitation.cli import format_matrix
-
+    def _executed(self) -> list:
         executed = []
         try:
             for label, times in zip(self._prep.labels, self._step_times, strict=True):
@@ -374,6 +390,40 @@ class Imitator(Node):
         except ImitationError as exc:
             self.get_logger().error(str(exc))
             raise SystemExit(1) from None
+        return executed
+
+    def _rehearse(self, executed: list, now: float) -> bool:
+        """Plan the motions that lost a hand again, away from where the hands were lost; True if any repeat."""
+        again = to_rehearse(executed, self._rehearse_fraction) if self._rehearse_fraction < 1.0 else []
+        self._rehearsal = {"lost_fraction": self._rehearse_fraction, "motions": {}}
+        if not again:
+            return False
+        inverse = self._stage2.inverse
+        inverse.avoid = lost_poses(self._prep.plans, executed)
+        try:
+            replanned = prepare_imitation(self._demos, self._stage2, size_map=self._size_map)
+        except ImitationError as exc:
+            self.get_logger().error(str(exc))
+            raise SystemExit(1) from None
+        finally:
+            inverse.avoid = None
+        for i in again:
+            label = self._prep.labels[i]
+            self._rehearsal["motions"][label] = {"lost_steps_first_pass": executed[i].lost_counts}
+            self._prep.plans[i] = replanned.plans[i]
+            self._step_times[i] = []
+        self.get_logger().info(
+            "rehearsal: a hand was lost for most of "
+            + ", ".join(f"{self._prep.labels[i]} ({executed[i].lost_counts})" for i in again)
+            + "; planned again away from the poses where it was lost, and repeated"
+        )
+        self._queue = list(again[1:])
+        self._begin_motion(again[0], now)
+        return True
+
+    def _finish(self, executed: list) -> None:
+        from bhr_imitation.cli import format_matrix
+
         scores = score_imitation(
             [e.features for e in executed],
             [p.targets for p in self._prep.plans],
@@ -392,6 +442,7 @@ class Imitator(Node):
                 "marker_tolerance_s": self._tolerance,
                 "limits_source": self._stage2.limits_source,
                 "arms": self._stage2.arms.to_dict() if self._stage2.arms is not None else "coupled",
+                "rehearsal": self._rehearsal,
             },
         )
         lost = ", ".join(f"{k} {v['red']}/{v['green']}" for k, v in report["lost_markers"].items())

@@ -267,6 +267,46 @@ def test_common_scale_keeps_a_barely_moving_size_small():
         im.score_imitation(robot, human, ["a", "b"], normalisation="l2")
 
 
+def test_rehearsal_picks_motions_that_lost_a_hand_and_the_poses_to_avoid():
+    times = np.arange(4) * 0.125
+
+    def run(lost_red, lost_green):
+        lost = np.column_stack([lost_red, lost_green]).astype(bool)
+        return im.ExecutedTrajectory(times, np.zeros((4, 6)), lost)
+
+    executed = [run([0, 0, 0, 0], [0, 1, 0, 0]), run([1, 1, 1, 0], [0, 0, 0, 0]), run([0, 0, 0, 0], [0, 0, 0, 0])]
+    assert im.to_rehearse(executed, 0.5) == [1]  # red lost 3 of 4 steps
+    assert im.to_rehearse(executed, 0.0) == [0, 1]
+    assert im.to_rehearse(executed, 0.75) == []
+    plans = [
+        im.ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2) + 10 * k, ("a", "b"), {})
+        for k in range(3)
+    ]
+    poses = im.lost_poses(plans, executed)
+    np.testing.assert_array_equal(poses["green"], [[2.0, 3.0]])
+    np.testing.assert_array_equal(poses["red"], [[10.0, 11.0], [12.0, 13.0], [14.0, 15.0]])
+
+
+def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
+    from bhr_learning.ponnet import Ponnet
+
+    forward = WiredForward()
+    limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
+    arms = im.assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
+    inverse = Ponnet(list(im.FEATURES), ARM_JOINTS, hidden=8, seed=1)
+    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
+    model = im.PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0)
+    targets = np.tile([0.3, -0.2, 0.1, -0.3, 0.2, 0.1], (5, 1))
+    free = model.joint_angles(targets)
+    model.avoid = {"red": free[:1], "green": np.zeros((0, 6))}  # where the first step put the right arm
+    kept_away = model.joint_angles(targets)
+    span = upper - lower
+    distance = np.linalg.norm((kept_away[:, RIGHT] - free[0, RIGHT]) / span[RIGHT], axis=1)
+    assert distance.min() > 0.8 * im.AVOID_RADIUS, distance
+    # The green limb had nothing to avoid: it stays where it was.
+    np.testing.assert_allclose(kept_away[:, LEFT], free[:, LEFT], atol=1e-3)
+
+
 # -- decoupled arms --------------------------------------------------------------------------------------------------
 ARM_JOINTS = ["r_shoulder_pitch", "l_shoulder_pitch", "r_shoulder_roll", "l_shoulder_roll", "r_elbow", "l_elbow"]
 RIGHT, LEFT = [0, 2, 4], [1, 3, 5]
