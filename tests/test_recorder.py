@@ -6,6 +6,7 @@ camera and egomotion) in its own ROS domain, publishes or listens from the probe
 
 from __future__ import annotations
 
+import itertools
 import signal
 import subprocess
 import time
@@ -300,17 +301,21 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     egomotion node; its fixation trajectory matches the live one frame by frame (by image stamp).
 
     Tolerance: 1 px median and 5 px at most over the frames both runs processed, when the live node saw
-    every recorded frame. The estimator is deterministic on identical images, but on a loaded machine the
-    live node may lose frames (depth-5 image queue), which changes the flow baseline of the next frame;
-    then the bound is 3 px median / 10 px at most and the number of lost frames is printed.
+    exactly the recorded frames. The estimator is deterministic on identical images, but its tracks and
+    reference frame carry history: the camera starts last, so that both the live node and the recorder see
+    it from its first frame; still, on a loaded machine the live node may lose frames (depth-5 image queue)
+    or see a frame before the recorder's subscription is matched, which changes the flow baseline of what
+    follows. Then the accumulated paths part for good at the lost frame, so the frame-to-frame motion over
+    consecutive frames both nodes processed is compared instead (median 0.5 px), and the counts are printed.
     """
     bag = tmp_path / "sim_run"
     ros_graph.start("dynamixel_driver", {"port": "sim", "rate_hz": 50.0})
-    camera = ros_graph.start("camera", {"source": "sim", "rate_hz": 5.0})
-    live = ros_graph.start("egomotion", name="egomotion_live")
     recorder = start_recorder(ros_graph, bag, ["joint_states", "camera/image_raw", "egomotion/fixation"])
+    live = ros_graph.start("egomotion", name="egomotion_live")
+    wait_recording(recorder, ["/joint_states", "/egomotion/fixation"], timeout=60)
+    camera = ros_graph.start("camera", {"source": "sim", "rate_hz": 5.0})
     probe = ros_graph.probe
-    wait_recording(recorder, ["/joint_states", "/camera/image_raw", "/egomotion/fixation"], timeout=60)
+    wait_recording(recorder, ["/camera/image_raw"], timeout=60)
     commands = probe.publisher("joint_commands", JointState, timeout=30)
     names = ["r_shoulder_pitch", "l_shoulder_pitch", "r_shoulder_roll", "l_shoulder_roll", "r_elbow", "l_elbow"]
     start = time.monotonic()
@@ -353,10 +358,22 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     with open_bag(bag) as b:
         image_stamps = {stamp_ns(m) for _, m in b.decoded(["/camera/image_raw"])}
     lost_live = len(image_stamps - set(live_fix))
+    unrecorded = len(set(live_fix) - image_stamps)
+    lost_replay = len(image_stamps - set(again))
+    # Frame-to-frame motion over consecutive recorded frames that both nodes processed: a frame one node lost
+    # shifts its accumulated path for good, but not the steps after it.
+    order = sorted(image_stamps)
+    pairs = [(a, b) for a, b in itertools.pairwise(order) if all(t in live_fix and t in again for t in (a, b))]
+    steps = np.array(
+        [np.hypot(*(np.subtract(live_fix[b], live_fix[a]) - np.subtract(again[b], again[a]))) for a, b in pairs]
+    )
     summary = (
-        f"{len(common)} frames, moved {moved:.1f} px, median {np.median(diff):.2f} px, max {diff.max():.2f} px, "
-        f"{lost_live} recorded frames the live node did not process"
+        f"{len(common)} frames, moved {moved:.1f} px, path difference median {np.median(diff):.2f} px, max "
+        f"{diff.max():.2f} px; frame-to-frame difference median {np.median(steps):.2f} px over {len(pairs)} "
+        f"steps; frames lost live {lost_live}, on replay {lost_replay}, processed live unrecorded {unrecorded}"
     )
     print(summary)
-    median_bound, max_bound = (1.0, 5.0) if lost_live == 0 else (3.0, 10.0)
-    assert np.median(diff) <= median_bound and diff.max() <= max_bound, summary
+    if lost_live == lost_replay == unrecorded == 0:
+        assert np.median(diff) <= 1.0 and diff.max() <= 5.0, summary
+    else:  # a loaded machine: the nodes saw different frame sequences
+        assert len(pairs) >= 0.5 * frames and np.median(steps) <= 0.5, summary
