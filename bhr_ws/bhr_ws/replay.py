@@ -39,12 +39,11 @@ from bhr_imitation.imitation import (
     MarkerLog,
     executed_trajectory,
     load_stage2,
-    lost_poses,
     prepare_imitation,
     read_demonstrations,
+    rehearsal_plans,
     score_imitation,
     table3_checks,
-    to_rehearse,
 )
 
 #: The standard demonstrations' files in a run folder (written there by the imitator).
@@ -125,15 +124,14 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
     plans = list(prep.plans)
     executed = execute(plans)
     # The imitator's rehearsal: motions that lost a hand for most of their steps, planned again away from there.
-    again = to_rehearse(executed, settings.rehearse_lost_fraction) if settings.rehearse_lost_fraction < 1 else []
+    replanned = rehearsal_plans(
+        demos, stage2, plans, executed, settings.rehearse_lost_fraction, size_map=settings.size_map
+    )
     rehearsal = {}
-    if again:
-        stage2.inverse.avoid = lost_poses(plans, executed)
-        replanned = prepare_imitation(demos, stage2, size_map=settings.size_map)
-        stage2.inverse.avoid = None
-        for i in again:
-            rehearsal[prep.labels[i]] = {"lost_steps_first_pass": executed[i].lost_counts}
-            plans[i] = replanned.plans[i]
+    for i, plan in sorted(replanned.items()):
+        rehearsal[prep.labels[i]] = {"lost_steps_first_pass": executed[i].lost_counts}
+        plans[i] = plan
+    if replanned:
         executed = execute(plans)
     position_error = {}
     for label, plan, run_ in zip(prep.labels, plans, executed, strict=True):

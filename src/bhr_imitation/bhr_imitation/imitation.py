@@ -184,6 +184,7 @@ __all__ = [
     "prepare_imitation",
     "read_demonstrations",
     "read_limbs",
+    "rehearsal_plans",
     "score_imitation",
     "table3_checks",
     "table3_margins",
@@ -626,6 +627,12 @@ class PonnetInverseModel:
         seen = tensor(self.seen) if self.seen is not None and self.seen_weight > 0 else None
         everything = torch.ones(len(self.lower), dtype=torch.bool)
         limbs = list(own.values()) if own else [everything]
+
+        def nearest(joints: torch.Tensor, poses: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+            """Per step, the distance of the masked joints to the nearest pose, in fractions of their ranges."""
+            gap = ((joints[:, None, mask] - poses[None, :, mask]) / span[mask]) ** 2
+            return torch.sqrt(gap.sum(dim=2).min(dim=1).values + 1e-12)
+
         avoid = [
             (own.get(colour, everything), tensor(poses)) for colour, poses in (self.avoid or {}).items() if len(poses)
         ]
@@ -654,14 +661,12 @@ class PonnetInverseModel:
                     # Stay near a pose where the hands were seen: where the forward model was fitted, and
                     # not behind the robot's own arm (a hidden hand never entered the training data).
                     for mask in limbs:
-                        gap = ((joints[:, None, mask] - seen[None, :, mask]) / span[mask]) ** 2
-                        nearest = torch.sqrt(gap.sum(dim=2).min(dim=1).values + 1e-12)
-                        loss = loss + self.seen_weight * (torch.relu(nearest - self.seen_radius) ** 2).mean()
+                        far = torch.relu(nearest(joints, seen, mask) - self.seen_radius)
+                        loss = loss + self.seen_weight * (far**2).mean()
                 for mask, poses in avoid:
                     # Away from where this hand was lost in the rehearsal (behind the robot's own arm).
-                    gap = ((joints[:, None, mask] - poses[None, :, mask]) / span[mask]) ** 2
-                    nearest = torch.sqrt(gap.sum(dim=2).min(dim=1).values + 1e-12)
-                    loss = loss + AVOID_WEIGHT * (torch.relu(AVOID_RADIUS - nearest) ** 2).mean()
+                    near = torch.relu(AVOID_RADIUS - nearest(joints, poses, mask))
+                    loss = loss + AVOID_WEIGHT * (near**2).mean()
                 if self.smoothness > 0 and len(joints) > 1:
                     # Per-step change in units of 1 % of each joint's range: keeps one elbow branch.
                     change = (joints[1:] - joints[:-1]) / (0.01 * span)
@@ -1250,6 +1255,33 @@ def lost_poses(plans: Sequence[ImitationPlan], executed: Sequence[ExecutedTrajec
         )
         for c, colour in enumerate(COLOURS)
     }
+
+
+def rehearsal_plans(
+    demonstrations: Sequence[Demonstration],
+    stage2: Stage2Model,
+    plans: Sequence[ImitationPlan],
+    executed: Sequence[ExecutedTrajectory],
+    fraction: float,
+    *,
+    size_map: str = "local",
+) -> dict[int, ImitationPlan]:
+    """New plans for the motions that lost a hand for more than ``fraction`` of their steps (:func:`to_rehearse`).
+
+    They are planned as :func:`prepare_imitation` plans them, with the refinement kept away from every pose where a
+    hand was lost in ``executed`` (:func:`lost_poses`, :attr:`PonnetInverseModel.avoid`); ``fraction`` >= 1 never
+    rehearses. Returns motion index -> plan (empty when nothing is to be rehearsed).
+    """
+    again = to_rehearse(executed, fraction)
+    if not again:
+        return {}
+    inverse = stage2.inverse
+    inverse.avoid = lost_poses(plans, executed)
+    try:
+        replanned = prepare_imitation(demonstrations, stage2, size_map=size_map)
+    finally:
+        inverse.avoid = None
+    return {i: replanned.plans[i] for i in again}
 
 
 # -- scores ------------------------------------------------------------------------------------------------

@@ -50,11 +50,10 @@ from bhr_imitation.imitation import (
     command_velocities,
     executed_trajectory,
     load_stage2,
-    lost_poses,
     prepare_imitation,
     read_demonstrations,
+    rehearsal_plans,
     score_imitation,
-    to_rehearse,
     write_results,
 )
 
@@ -394,23 +393,21 @@ class Imitator(Node):
 
     def _rehearse(self, executed: list, now: float) -> bool:
         """Plan the motions that lost a hand again, away from where the hands were lost; True if any repeat."""
-        again = to_rehearse(executed, self._rehearse_fraction) if self._rehearse_fraction < 1.0 else []
         self._rehearsal = {"lost_fraction": self._rehearse_fraction, "motions": {}}
-        if not again:
-            return False
-        inverse = self._stage2.inverse
-        inverse.avoid = lost_poses(self._prep.plans, executed)
         try:
-            replanned = prepare_imitation(self._demos, self._stage2, size_map=self._size_map)
+            replanned = rehearsal_plans(
+                self._demos, self._stage2, self._prep.plans, executed, self._rehearse_fraction, size_map=self._size_map
+            )
         except ImitationError as exc:
             self.get_logger().error(str(exc))
             raise SystemExit(1) from None
-        finally:
-            inverse.avoid = None
+        if not replanned:
+            return False
+        again = sorted(replanned)
         for i in again:
             label = self._prep.labels[i]
             self._rehearsal["motions"][label] = {"lost_steps_first_pass": executed[i].lost_counts}
-            self._prep.plans[i] = replanned.plans[i]
+            self._prep.plans[i] = replanned[i]
             self._step_times[i] = []
         self.get_logger().info(
             "rehearsal: a hand was lost for most of "
