@@ -303,9 +303,10 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     Tolerance: 1 px median and 5 px at most over the frames both runs processed, when the live node saw
     exactly the recorded frames. The estimator is deterministic on identical images, but its tracks and
     reference frame carry history: the camera starts last, so that both the live node and the recorder see
-    it from its first frame; still, on a loaded machine the live node may lose frames (depth-5 image queue)
-    or see a frame before the recorder's subscription is matched, which changes the flow baseline of what
-    follows. Then the accumulated paths part for good at the lost frame, so the frame-to-frame motion over
+    it from its first frame, and the arms move only once the live node has processed a frame; still, on a
+    loaded machine the live node may match the camera late or lose frames (depth-5 image queue), or see a
+    frame before the recorder's subscription is matched, which changes the flow baseline of what follows.
+    Coverage is counted over the recorded frames from the live node's first one on. Then the accumulated paths part for good at the lost frame, so the frame-to-frame motion over
     consecutive frames both nodes processed is compared instead (median 0.5 px), and the counts are printed.
     """
     bag = tmp_path / "sim_run"
@@ -313,9 +314,13 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     recorder = start_recorder(ros_graph, bag, ["joint_states", "camera/image_raw", "egomotion/fixation"])
     live = ros_graph.start("egomotion", name="egomotion_live")
     wait_recording(recorder, ["/joint_states", "/egomotion/fixation"], timeout=60)
-    camera = ros_graph.start("camera", {"source": "sim", "rate_hz": 5.0})
     probe = ros_graph.probe
+    heard_live = probe.subscribe("egomotion/fixation", PointStamped, 10)
+    camera = ros_graph.start("camera", {"source": "sim", "rate_hz": 5.0})
     wait_recording(recorder, ["/camera/image_raw"], timeout=60)
+    # Each subscription matches the camera on its own; on a loaded machine the live node has been seen to
+    # match 2 s after the recorder. The arms move only once it processes frames.
+    heard_live.wait(1, timeout=60)
     commands = probe.publisher("joint_commands", JointState, timeout=30)
     names = ["r_shoulder_pitch", "l_shoulder_pitch", "r_shoulder_roll", "l_shoulder_roll", "r_elbow", "l_elbow"]
     start = time.monotonic()
@@ -350,13 +355,15 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
         time.sleep(0.05)
     again = {stamp_ns(m): (m.point.x, m.point.y) for m in replayed.messages}
     common = sorted(set(live_fix) & set(again))
-    assert len(common) >= 0.8 * frames, f"{len(common)} common frames of {frames}"
+    with open_bag(bag) as b:
+        image_stamps = {stamp_ns(m) for _, m in b.decoded(["/camera/image_raw"])}
+    # Recorded frames from the live node's first one on: the frames both nodes could have processed.
+    window = [s for s in image_stamps if s >= min(live_fix)]
+    assert len(common) >= 0.8 * len(window), f"{len(common)} common frames of {len(window)} ({frames} recorded)"
     # Each node anchors its fixation at its own first frame: compare the motion from the first common frame.
     live_path = np.array([live_fix[s] for s in common]) - live_fix[common[0]]
     replay_path = np.array([again[s] for s in common]) - again[common[0]]
     diff = np.hypot(*(live_path - replay_path).T)
-    with open_bag(bag) as b:
-        image_stamps = {stamp_ns(m) for _, m in b.decoded(["/camera/image_raw"])}
     lost_live = len(image_stamps - set(live_fix))
     unrecorded = len(set(live_fix) - image_stamps)
     lost_replay = len(image_stamps - set(again))
@@ -376,4 +383,4 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     if lost_live == lost_replay == unrecorded == 0:
         assert np.median(diff) <= 1.0 and diff.max() <= 5.0, summary
     else:  # a loaded machine: the nodes saw different frame sequences
-        assert len(pairs) >= 0.5 * frames and np.median(steps) <= 0.5, summary
+        assert len(pairs) >= 0.5 * len(window) and np.median(steps) <= 0.5, summary
