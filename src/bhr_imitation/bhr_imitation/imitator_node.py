@@ -234,6 +234,22 @@ class Imitator(Node):
             raise ImitatorError(str(exc)) from None
         except OSError as exc:
             raise ImitatorError(f"parameter out: cannot write into {self._out} ({exc.strerror})") from None
+        # What planned and scored this run, for dtw.json (a reader can tell which settings made the matrix).
+        self._settings = {
+            "scale": scale,
+            "seed": seed,
+            "settle_s": settle,
+            "max_speed": self._max_speed,
+            "size_map": size_map,
+            "view_tilt_deg": view_tilt,
+            "refine_steps": refine_steps,
+            "size_weight": size_weight,
+            "seen_weight": seen_weight,
+            "decouple_arms": decouple,
+            "rehearse_lost_fraction": self._rehearse_fraction,
+            "dtw_normalisation": normalisation,
+            "dtw_scope": scope,
+        }
         self._period = period
         self._settle = settle
         self._scope = scope
@@ -440,6 +456,7 @@ class Imitator(Node):
                 "limits_source": self._stage2.limits_source,
                 "arms": self._stage2.arms.to_dict() if self._stage2.arms is not None else "coupled",
                 "rehearsal": self._rehearsal,
+                "settings": self._settings,
             },
         )
         lost = ", ".join(f"{k} {v['red']}/{v['green']}" for k, v in report["lost_markers"].items())
