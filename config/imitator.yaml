@@ -12,7 +12,7 @@ imitator:
     max_speed: 1.5              # rad/s peak joint speed of the approach to each first pose
     marker_tolerance_s: 0.1     # largest distance between a step and the camera frame sampled for it
     size_map: local             # human -> robot size: local (within the sizes seen near each x, y), range, or limit_points
-    view_tilt_deg: 45.0         # the actor's view looks down at the hands like the robot's camera (0 = straight ahead)
+    view_tilt_deg: 60.0         # the actor's view looks down at the hands like the robot's camera (0 = straight ahead)
     dtw_normalisation: common   # common (one scale for every pixel axis), zscore (per axis), minmax or none
     dtw_scope: pooled           # normalisation statistics pooled over all series, or per series
     refine_steps: 200           # refinement of PONNET's inverse through its forward model; 0 = the plain inverse

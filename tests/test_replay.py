@@ -5,8 +5,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import yaml
 
 from bhr_ws import replay
+from bhr_ws.testing import REPO_ROOT
+
+# ReplaySettings field -> imitator parameter, where the names differ.
+PARAMETER_NAMES = {"normalisation": "dtw_normalisation", "scope": "dtw_scope"}
 
 
 def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys):
@@ -15,7 +20,11 @@ def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys
     printed = capsys.readouterr().out
     assert "Table 3 held in" in printed and "margins" in printed
     saved = json.loads(out.read_text())
-    assert saved["settings"]["view_tilt_deg"] == 45.0 and saved["failed"] == []
+    assert saved["failed"] == []
+    # The replay's defaults are the imitator's (config/imitator.yaml), so a replay predicts a default run.
+    imitator = yaml.safe_load((REPO_ROOT / "config" / "imitator.yaml").read_text())["imitator"]["ros__parameters"]
+    for field, value in saved["settings"].items():
+        assert imitator[PARAMETER_NAMES.get(field, field)] == value, field
     (result,) = saved["results"]
     assert result["labels"] == ["push", "pull", "lift-left", "lift-right"]
     matrix = np.array(result["matrix"])
@@ -25,8 +34,10 @@ def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys
     for i, label in enumerate(result["labels"]):
         others = np.delete(np.concatenate([matrix[i], matrix[:, i]]), [i, 4 + i])
         assert result["margins"][label] == np.float64(others.min() / matrix[i, i] - 1)
-    # Rendered poses that the model put where asked: the hands land within tens of pixels of the targets.
-    assert max(v for e in result["median_position_error_px"].values() for v in e.values()) < 40
+    # Rendered poses that the model put where asked: the hands land within tens of pixels of the targets
+    # (worst motion and hand here 38-49 px over view tilts 45-75 deg, the still hand of a lift; real demo run
+    # folders 14-53 px).
+    assert max(v for e in result["median_position_error_px"].values() for v in e.values()) < 60
 
 
 def test_a_folder_without_stage2_is_named_and_the_rest_still_replay(stage2_run, tmp_path, capsys):

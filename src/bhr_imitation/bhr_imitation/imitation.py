@@ -41,16 +41,19 @@ Decisions (measured on the simulated robot; see docs/design.md):
   moving one, and the normalised trajectories are what Figures 35-37 show. ``normalisation="zscore"`` (the
   earlier per-axis rule) and ``scope="series"`` (shape only) remain available; dtw.json carries the matrix of
   both scopes.
-- **View tilt** (``view_tilt_deg``, default :data:`VIEW_TILT_DEG` = 45): the actor's view looks down at the
+- **View tilt** (``view_tilt_deg``, default :data:`VIEW_TILT_DEG` = 60): the actor's view looks down at the
   hands (:mod:`bhr_imitation.hands`). Seen straight ahead, a push or pull at chest height only changes the
   hand's size, and the robot's arm cannot change its hand's size at a fixed image position (its reachable
   sizes there span about 3 px), so push and pull became movements of 10-30 px that the robot's tracking errors
   hid. The robot's head camera looks down at its hands, and sees a hand that reaches forward rise in the
   image; tilting the actor's view the same way gives the human's forward movement the same image direction.
-  Offline replays of six real demo run folders (``python -m bhr_ws.replay``; Table 3 held in, smallest
-  margin per folder, one-scale normalisation, size weight 0.1): 0 deg 5 of 6 (-0.71, 0.00..0.33), 25 deg and
-  34 deg 5 of 6 (one folder's planned push hid the left hand behind its upper arm: -0.92 / -0.90), 45 deg 6 of
-  6 (0.24..1.03), 60 deg 6 of 6 (0.13..1.73). Table 3 held everywhere from 45 deg on, hence the default.
+  The more it looks down, the more a push and a pull differ in y, and the less a raised hand does: offline
+  replays (``python -m bhr_ws.replay``) of twelve real demo run folders with the generated demonstrations,
+  and of four of them with the real raise-left / raise-right / wave-right clips (Table 3 held in; smallest
+  margin per folder, min / median): 45 deg 11 of 12 (-0.11 / 0.39), real 4 of 4 (0.44 / 1.17); 60 deg 12 of
+  12 (0.03 / 0.77), real 4 of 4 (0.29 / 0.93); 75 deg 12 of 12 (0.42 / 1.35), real 4 of 4 (0.14 / 0.25);
+  90 deg 12 of 12, real 2 of 4. 60 and 75 deg held both sets everywhere; 60 keeps the real clips' margins
+  near those at 45 deg (a raised hand still rises by half its height in the view), hence the default.
 - **Size map**: the 8 limit points are the extremes of x and y, so their sizes say nothing about how near
   the hands come: fitted on them, a push (whose hands mostly move in depth) maps to an almost constant size
   (measured gain 0.5 px over the human's whole size range). ``size_map="local"`` (default) asks, at each step,
@@ -214,7 +217,7 @@ SENSITIVITY_SAMPLES = 256
 #: Percentiles of the robot's observed sizes that the human's size range maps onto (``size_map="range"``).
 SIZE_PERCENTILES = (5.0, 95.0)
 #: How far the actor's view looks down (degrees; see the module docstring, "View tilt").
-VIEW_TILT_DEG = 45.0
+VIEW_TILT_DEG = 60.0
 #: Weight of the size errors against x and y in the inverse's refinement (see "Inverse refinement").
 SIZE_WEIGHT = 0.1
 #: The refinement keeps each limb within this distance (a fraction of the joints' ranges, Euclidean over the
