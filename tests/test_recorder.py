@@ -306,8 +306,9 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     it from its first frame, and the arms move only once the live node has processed a frame; still, on a
     loaded machine the live node may match the camera late or lose frames (depth-5 image queue), or see a
     frame before the recorder's subscription is matched, which changes the flow baseline of what follows.
-    Coverage is counted over the recorded frames from the live node's first one on. Then the accumulated paths part for good at the lost frame, so the frame-to-frame motion over
-    consecutive frames both nodes processed is compared instead (median 0.5 px), and the counts are printed.
+    Then the accumulated paths part for good at the lost frame, so the frame-to-frame motion over consecutive
+    frames both nodes processed is compared instead (median 0.5 px), and the counts are printed. Coverage is
+    counted over the recorded frames from the live node's first one on.
     """
     bag = tmp_path / "sim_run"
     ros_graph.start("dynamixel_driver", {"port": "sim", "rate_hz": 50.0})
