@@ -13,6 +13,7 @@ was finalised, and the run folder says what is missing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -199,15 +200,40 @@ def _alive(pid: int) -> bool:
     return stat.exists() and stat.read_text().split()[2] != "Z"
 
 
-def test_ctrl_c_stops_every_child_and_keeps_what_was_recorded(tmp_path):
+def _stop_leftovers(run: Path) -> list[int]:
+    """SIGKILL every node still running after the demo ended (pids.txt of each stage's graph); returns them."""
+    left = [
+        int(line.split()[0])
+        for pids in sorted((run / "processes").glob("*/pids.txt"))
+        for line in pids.read_text().splitlines()
+        if line.strip() and _alive(int(line.split()[0]))
+    ]
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return left
+
+
+# Launched by a non-interactive shell in the background, a process inherits SIGINT ignored (the demo once ran on
+# into stage 2 after a SIGINT that way); SIGTERM is what schedulers and timeouts send.
+INTERRUPTS = {
+    "sigint-ignored-by-the-launcher": (["sh", "-c", 'trap "" INT; exec "$0" "$@"'], signal.SIGINT),
+    "sigterm": ([], signal.SIGTERM),
+}
+
+
+@pytest.mark.parametrize("how", INTERRUPTS)
+def test_an_interrupt_stops_every_child_and_keeps_what_was_recorded(tmp_path, how):
     from bhr_learning.bags import open_bag
 
+    launcher, sig = INTERRUPTS[how]
     run = tmp_path / "run"
     lease = DomainLease()
+    demo = None
     try:
         with open(tmp_path / "demo.log", "w") as log:
             demo = subprocess.Popen(
-                [BHR, "demo", "--quick", "--out", str(run)],
+                [*launcher, BHR, "demo", "--quick", "--out", str(run)],
                 env=demo_env(tmp_path, lease),
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -218,17 +244,18 @@ def test_ctrl_c_stops_every_child_and_keeps_what_was_recorded(tmp_path):
                 assert demo.poll() is None, (tmp_path / "demo.log").read_text()[-3000:]
                 assert time.monotonic() < deadline, "the demo never reached babbling trial 3"
                 time.sleep(0.2)
-            demo.send_signal(signal.SIGINT)
+            demo.send_signal(sig)
             code = demo.wait(timeout=90)
     finally:
-        if demo.poll() is None:
+        if demo is not None and demo.poll() is None:
             demo.kill()
+        leftovers = _stop_leftovers(run)
         lease.release()
     output = (tmp_path / "demo.log").read_text()
     assert code == 130, output[-3000:]
     assert "interrupted" in output and "Traceback" not in output, output[-3000:]
-    pids = [int(line.split()[0]) for line in (run / "processes" / "stage1" / "pids.txt").read_text().splitlines()]
-    assert pids and not [p for p in pids if _alive(p)], "children outlived the demo"
+    assert (run / "processes" / "stage1" / "pids.txt").read_text().strip(), "stage 1 started no child"
+    assert not leftovers, f"children outlived the demo: {leftovers}"
     record = json.loads((run / "run.json").read_text())
     assert record["stages"]["1"]["status"] == "interrupted"
     assert record["stages"]["2"]["status"] == "not run" and record["stages"]["3"]["status"] == "not run"

@@ -159,11 +159,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bhr_ws.graph import interrupt_on_signals
+
     args = build_parser().parse_args(argv)
+    interrupt_on_signals()
     try:
         return args.func(args)
     except KeyboardInterrupt:
-        print("bhr: interrupted; every child process was stopped", file=sys.stderr)
+        print("bhr: interrupted (Ctrl-C, SIGINT or SIGTERM); every child process was stopped", file=sys.stderr)
         return 130
 
 

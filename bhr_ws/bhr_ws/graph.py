@@ -25,12 +25,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DomainLease", "GraphError", "NodeGraph", "NodeProcess", "Probe", "ros_environment"]
+__all__ = ["DomainLease", "GraphError", "NodeGraph", "NodeProcess", "Probe", "interrupt_on_signals", "ros_environment"]
 
 # ROS_DOMAIN_ID on Linux must stay within 0..101 (higher ids collide with ephemeral ports);
 # 0 is everybody's default, so leases start at 1.
 DOMAIN_IDS = range(1, 102)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "bhr-ros-domains"
+
+
+def interrupt_on_signals() -> None:
+    """Make SIGINT and SIGTERM raise KeyboardInterrupt in this process, whatever it inherited.
+
+    A command that starts a graph stops it on KeyboardInterrupt (every child by PID, bags finalised, the run
+    marked interrupted). Two dispositions would skip that path: a process started in the background by a
+    non-interactive shell inherits SIGINT ignored, and Python leaves it ignored (``kill -INT`` did nothing and
+    a demo ran on into its next stage); SIGTERM's default ends the process at once and orphans every node.
+    Call it from the main thread of a command's entry point.
+    """
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, interrupt)
 
 
 class GraphError(RuntimeError):

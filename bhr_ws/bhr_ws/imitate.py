@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signals
 
 #: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
 #: machine renders and tracks 10 Hz at twice real time (stage 2 measured the same).
@@ -261,10 +261,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bhr")
     add_imitate_parser(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
+    interrupt_on_signals()
     try:
         return args.func(args)
     except KeyboardInterrupt:
-        print("bhr imitate: interrupted; every child process was stopped", file=sys.stderr)
+        print("bhr imitate: interrupted (Ctrl-C, SIGINT or SIGTERM); every child process was stopped", file=sys.stderr)
         return 130
 
 

@@ -16,7 +16,8 @@ every other node ``use_sim_time``) or in real time on hardware, and stops it bef
 
 ``run.json`` records every stage's status, wall time and headline figures as soon as the stage ends; the report
 (:mod:`bhr_ws.report`) is written at the end whatever happened, so an interrupted or failed run still says what
-finished and what is missing. Ctrl-C stops every child by PID (the recorder finalises its bag on SIGINT).
+finished and what is missing. Ctrl-C (or SIGTERM; ``bhr`` installs both handlers) stops every child by PID (the
+recorder finalises its bag on SIGINT).
 """
 
 from __future__ import annotations
