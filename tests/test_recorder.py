@@ -336,8 +336,10 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     assert stop(recorder) == 0, recorder.stderr()
 
     with open_bag(bag) as b:
-        assert b.topics["/camera/image_raw"].count >= 12  # 5 Hz for 4 s of motion
+        frames = b.topics["/camera/image_raw"].count
+        assert frames >= 12  # 5 Hz for 4 s of motion
         live_fix = {stamp_ns(m): (m.point.x, m.point.y) for _, m in b.decoded(["/egomotion/fixation"])}
+        image_stamps = {stamp_ns(m) for _, m in b.decoded(["/camera/image_raw"])}
     moved = np.ptp(np.array(list(live_fix.values())), axis=0).max()
     assert moved > 2.0, f"the view hardly moved ({moved:.2f} px): nothing to compare"
 
@@ -349,15 +351,11 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
         time.sleep(0.05)
     result = play(ros_graph, str(bag), "--topics", "camera/image_raw", "--rate", "0.5", "--wait-subscribers", "1")
     assert result.returncode == 0, result.stderr
-    with open_bag(bag) as b:
-        frames = b.topics["/camera/image_raw"].count
     deadline = time.monotonic() + 20
     while len(replayed.messages) < frames and time.monotonic() < deadline:
         time.sleep(0.05)
     again = {stamp_ns(m): (m.point.x, m.point.y) for m in replayed.messages}
     common = sorted(set(live_fix) & set(again))
-    with open_bag(bag) as b:
-        image_stamps = {stamp_ns(m) for _, m in b.decoded(["/camera/image_raw"])}
     # Recorded frames from the live node's first one on: the frames both nodes could have processed.
     window = [s for s in image_stamps if s >= min(live_fix)]
     assert len(common) >= 0.8 * len(window), f"{len(common)} common frames of {len(window)} ({frames} recorded)"

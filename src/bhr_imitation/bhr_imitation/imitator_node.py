@@ -94,6 +94,24 @@ def _dynamic(description: str) -> ParameterDescriptor:
     return result
 
 
+#: The parameters that plan and score a run, recorded in dtw.json ``settings``.
+SETTINGS = (
+    "scale",
+    "seed",
+    "settle_s",
+    "max_speed",
+    "size_map",
+    "view_tilt_deg",
+    "refine_steps",
+    "size_weight",
+    "seen_weight",
+    "decouple_arms",
+    "rehearse_lost_fraction",
+    "dtw_normalisation",
+    "dtw_scope",
+)
+
+
 class Imitator(Node):
     """ROS edge of :mod:`bhr_imitation.imitation`."""
 
@@ -235,21 +253,7 @@ class Imitator(Node):
         except OSError as exc:
             raise ImitatorError(f"parameter out: cannot write into {self._out} ({exc.strerror})") from None
         # What planned and scored this run, for dtw.json (a reader can tell which settings made the matrix).
-        self._settings = {
-            "scale": scale,
-            "seed": seed,
-            "settle_s": settle,
-            "max_speed": self._max_speed,
-            "size_map": size_map,
-            "view_tilt_deg": view_tilt,
-            "refine_steps": refine_steps,
-            "size_weight": size_weight,
-            "seen_weight": seen_weight,
-            "decouple_arms": decouple,
-            "rehearse_lost_fraction": self._rehearse_fraction,
-            "dtw_normalisation": normalisation,
-            "dtw_scope": scope,
-        }
+        self._settings = {name: self.get_parameter(name).value for name in SETTINGS}
         self._period = period
         self._settle = settle
         self._scope = scope
