@@ -142,7 +142,10 @@ def test_ponnet_reaches_its_targets_through_the_world(quick_run):
     check = json.loads((run / "stage2_check.json").read_text())
     stats = check["reprojection_px"]
     print(f"re-projection error median {stats['median']:.1f} px, p95 {stats['p95']:.1f} px")
+    # Targets wholly in view (bhr_ws.world_check): offline over seventeen run folders at most 2 of 20-40 hand
+    # positions were lost; drawing from every held-out row, one CI run lost 5 of 20 here.
     assert stats["missing"] <= 0.2 * (stats["n"] + stats["missing"])
+    assert check["target_pool"]["whole_in_view"] <= check["target_pool"]["held_out"]
     assert stats["median"] < REPROJECTION_BOUND_PX["median"] and stats["p95"] < REPROJECTION_BOUND_PX["p95"]
 
 

@@ -13,7 +13,10 @@ limits must satisfy against the simulated world's stops, and :func:`check_pushes
    median 2.1-6.5 px, 95th percentile 14-38 px, 0-7 of 60 hand positions lost (a hand hidden behind the other
    arm); the demo's 30-pose exploration (1000 epochs, 20 targets): median 4.6 px, 95th percentile 19.5 px. The
    bound asks for a median < 15 px and a 95th percentile < 80 px (about 2x the worst measured) and at most 20 %
-   of the hand positions lost.
+   of the hand positions lost. Those targets were drawn from every held-out row; now only rows whose markers lie
+   wholly in the image are (bhr_ws.world_check): a marker cut by the border was most of the losses (one CI run of
+   the quick demo lost 5 of 20). Replayed offline on seventeen run folders, 16 of 540 hand positions were lost
+   against 56 of 540 from every row, at most 2 per folder, median and 95th percentile in the same range.
 """
 
 from __future__ import annotations

@@ -347,12 +347,18 @@ class Probe:
         timeout: float = 15.0,
         predicate: Callable[[Any], bool] | None = None,
     ) -> Any:
-        """The first message on ``topic`` (matching ``predicate``) within ``timeout`` seconds."""
-        collector = self.subscribe(topic, msg_type)
+        """The first message on ``topic`` (matching ``predicate``) within ``timeout`` seconds.
+
+        The subscription is destroyed again, so a stream (images) is not collected on after the first message.
+        """
+        collector = MessageCollector()
+        subscription = self.node.create_subscription(msg_type, topic, collector, 10)
         try:
             return collector.wait(1, timeout, predicate)[0]
         except GraphError as exc:
             raise GraphError(f"no message on {topic}: {exc}") from None
+        finally:
+            self.node.destroy_subscription(subscription)
 
     def publisher(
         self, topic: str, msg_type: type, qos: Any = 10, wait_subscribers: int = 1, timeout: float = 15.0

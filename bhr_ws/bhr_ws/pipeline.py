@@ -486,7 +486,7 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         emit(f"stage 2: training PONNET both ways ({plan.epochs} epochs, learner ~/train)")
         message = train_with_learner(graph, 2, bag, run, options.seed, emit, epochs=plan.epochs)
         emit(f"stage 2: {message.removeprefix('succeeded: ').removeprefix('stage 2: ')}")
-        emit(f"stage 2: PONNET's inverse through the world: {plan.check_targets} held-out targets")
+        emit(f"stage 2: PONNET's inverse through the world: {plan.check_targets} held-out targets wholly in view")
         check = check_inverse(
             graph.probe, run, targets=plan.check_targets, seed=options.seed, say=lambda t: emit(f"  check: {t}")
         )

@@ -1225,8 +1225,9 @@ def _reprojection(run: _Run) -> Markup:
     rel = "stage2_check.json"
     data = run.json_dict(rel, "2")
     shows = (
-        "The inverse through the world: held-out marker targets -> PONNET inverse -> joint commands to the "
-        "robot -> where the camera saw the hands; the pixel distance per hand (sizes not included)."
+        "The inverse through the world: held-out marker targets (both markers wholly in the image) -> PONNET "
+        "inverse -> joint commands to the robot -> where the camera saw the hands; the pixel distance per hand "
+        "(sizes not included)."
     )
     study = "The study reports no such number; this is our check that stage 3 can rely on the inverse."
     if data is None:
@@ -1255,6 +1256,14 @@ def _reprojection(run: _Run) -> Markup:
         f"px, max {num(_as_float(stats.get('max')), 1)} px over {stats.get('n', '?')} hand positions "
         f"({stats.get('missing', '?')} not seen)."
     )
+    pool = data.get("target_pool")
+    if isinstance(pool, dict):
+        size = pool.get("image_size")
+        image = f"{size[0]} x {size[1]}" if isinstance(size, list) and len(size) == 2 else "?"
+        ours += (
+            f" {data.get('targets', '?')} targets drawn from the {pool.get('whole_in_view', '?')} of "
+            f"{pool.get('held_out', '?')} held-out rows whose markers lie wholly in the {image} image."
+        )
     if not checks:
         verdict = Verdict("not available", f"{rel} gives no usable bound ({bound!r})")
     elif all(c[3] for c in checks):

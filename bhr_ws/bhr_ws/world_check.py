@@ -1,17 +1,27 @@
 """Stage 2's check through the world: PONNET's inverse drives the running robot, the camera says where the hands went.
 
-Held-out marker features (the rows ``learn_stage2`` kept for validation, never trained on) go through PONNET's
-inverse to joint angles (clamped to the learned limits), the robot is sent there, and the marker tracker's
-centroids of the second frame after the joints settle are compared with the targets. The re-projection error
-(px per hand, target vs observed centroid) is the figure the study's PONNET is for: can the robot put its hand
-where it wants to see it. Used by ``bhr demo`` (``stage2_check.json``) and by tests/test_stage2_pipeline.py.
+Held-out marker features (the rows ``learn_stage2`` kept for validation, never trained on) whose two markers lie
+wholly inside the camera image go through PONNET's inverse to joint angles (clamped to the learned limits), the
+robot is sent there, and the marker tracker's centroids of the second frame after the joints settle are compared
+with the targets. A marker cut by the image border is seen as its visible part (bhr_perception.markers): its
+centroid moves inward and its size shrinks, so the row is not where the hand was, and the tracker does not start
+a track on a cut disc. Such targets (19-45 % of the held-out rows of a demo run) measured the border, not PONNET.
+Replayed offline on seventeen run folders (``python -m bhr_ws.world_check RUN... [--border-targets]``), drawing
+from every held-out row lost 0-9 hand positions per folder (56 of 540 in all); drawing only targets wholly in view
+lost 0-2 (16 of 540), with the median (2.8-8.5 px against 3.5-8.2) and 95th percentile (8.4-25.0 against 12.0-25.7
+px) in the same range. The offline replay (:func:`replay_check`) renders each pose as reached and starts the
+tracker afresh on it: a pessimistic stand-in for the node graph.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -74,54 +84,197 @@ def observe_pose(
     return np.array(out)
 
 
-def check_inverse(probe, run_dir: Path, *, targets: int, seed: int = 0, say=None) -> dict[str, Any]:
-    """Drive the robot of ``probe``'s graph to ``targets`` held-out features of ``run_dir``; the errors.
+def whole_in_view(features: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Which rows of ``[x_red, y_red, s_red, x_green, y_green, s_green]`` have both markers wholly in the image.
 
-    Returns
-    -------
-    dict
-        ``targets`` (count), ``reprojection_px`` (median, p95, max, n, missing: per-hand statistics from
-        :func:`bhr_learning.stage2.error_stats`), ``cycle_error_px`` (through the forward model, same targets),
-        ``target_spread_px`` (the targets' distance from the image centre: what a model ignoring its input
-        would score) and ``bound``.
+    A marker is the disc of diameter ``s`` around ``(x, y)`` (pixel centres, origin at the top-left pixel); it is
+    wholly in a ``width`` x ``height`` image when that disc lies within ``[0, width - 1] x [0, height - 1]``. Rows
+    with a NaN are not.
     """
-    from sensor_msgs.msg import JointState
-    from visualization_msgs.msg import ImageMarker
+    features = np.asarray(features, dtype=float)
+    inside = np.ones(len(features), dtype=bool)
+    for k in (0, 3):
+        x, y, r = features[:, k], features[:, k + 1], features[:, k + 2] / 2.0
+        with np.errstate(invalid="ignore"):
+            inside &= (x - r >= 0) & (x + r <= width - 1) & (y - r >= 0) & (y + r <= height - 1)
+    return inside
 
+
+@dataclass(frozen=True)
+class CheckPlan:
+    """The targets of one check and the joint commands PONNET's inverse gives for them."""
+
+    targets: np.ndarray  # (n, 6) marker features
+    joints: np.ndarray  # (n, joints) clamped to the learned limits
+    joint_names: list[str]
+    held_out: int  # held-out rows in ponnet_validation.csv
+    whole_in_view: int  # of which both markers lie wholly in the image
+    image_size: tuple[int, int]
+    forward: Any  # Ponnet
+    inverse: Any  # Ponnet
+
+
+def plan_check(
+    run_dir: Path, *, targets: int, seed: int, image_size: tuple[int, int], border_targets: bool = False
+) -> CheckPlan:
+    """Draw ``targets`` held-out rows of ``run_dir`` (seeded) among those :func:`whole_in_view`; invert them.
+
+    ``border_targets`` draws from every held-out row instead (markers cut by the border included), as the check
+    did before; kept to compare the two.
+
+    Raises
+    ------
+    GraphError
+        A stage-2 file is missing (named), or no held-out row has both markers wholly in a ``image_size`` image.
+    PonnetFileError, LimitsError, Stage2Error
+        A stage-2 file is damaged.
+    """
     from bhr_learning.exploration import read_limits
-    from bhr_learning.ponnet import Ponnet, cycle_error
-    from bhr_learning.stage2 import error_stats, read_validation, reprojection_errors
+    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2 import read_validation
 
+    needed = ("ponnet_forward.json", "ponnet_inverse.json", "ponnet_validation.csv", "limits.yaml")
+    missing = [name for name in needed if not (run_dir / name).is_file()]
+    if missing:
+        raise GraphError(f"{run_dir}: missing stage-2 output {', '.join(missing)}; run stage 2 first")
     forward = Ponnet.load(run_dir / "ponnet_forward")
     inverse = Ponnet.load(run_dir / "ponnet_inverse")
     columns, rows = read_validation(run_dir / "ponnet_validation.csv")
     features = rows[:, [columns.index(f) for f in forward.output_names]]
-    pick = np.random.default_rng(seed).permutation(len(features))[:targets]
-    chosen = features[pick]
-    limits = read_limits(run_dir / "limits.yaml")
-    lower, upper = limits.explore_bounds()
+    width, height = image_size
+    inside = whole_in_view(features, width, height)
+    pool = features if border_targets else features[inside]
+    if not len(pool):
+        raise GraphError(
+            f"none of the {len(features)} held-out rows of {run_dir} has both markers wholly inside the "
+            f"{width} x {height} image: no target to check PONNET's inverse with"
+        )
+    chosen = pool[np.random.default_rng(seed).permutation(len(pool))[:targets]]
+    lower, upper = read_limits(run_dir / "limits.yaml").explore_bounds()
     joints = np.clip(inverse.predict(chosen), lower, upper)  # never command beyond the learned limits
     names = list(inverse.output_names)
+    return CheckPlan(chosen, joints, names, len(features), int(inside.sum()), (width, height), forward, inverse)
+
+
+def check_result(plan: CheckPlan, observed: np.ndarray) -> dict[str, Any]:
+    """The check's figures (``stage2_check.json``) from the markers ``observed`` at each of ``plan``'s poses."""
+    from bhr_learning.ponnet import cycle_error
+    from bhr_learning.stage2 import error_stats, reprojection_errors
+
+    width, height = plan.image_size
+    centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+    spread = np.hypot(*(plan.targets[:, [0, 1, 3, 4]].reshape(-1, 2) - centre).T)
+    return {
+        "targets": len(plan.targets),
+        "target_pool": {"held_out": plan.held_out, "whole_in_view": plan.whole_in_view, "image_size": [width, height]},
+        "reprojection_px": error_stats(reprojection_errors(plan.targets, observed)),
+        "cycle_error_px": error_stats(cycle_error(plan.forward, plan.inverse, plan.targets)),
+        "target_spread_px": error_stats(spread),
+        "bound": REPROJECTION_BOUND_PX,
+    }
+
+
+def check_inverse(probe, run_dir: Path, *, targets: int, seed: int = 0, say=None) -> dict[str, Any]:
+    """Drive the robot of ``probe``'s graph to ``targets`` held-out features of ``run_dir``; the errors.
+
+    The targets come from :func:`plan_check`, for the size of one ``camera/image_raw`` frame.
+
+    Returns
+    -------
+    dict
+        ``targets`` (count), ``target_pool`` (held-out rows, how many were wholly in view, the image size),
+        ``reprojection_px`` (median, p95, max, n, missing: per-hand statistics from
+        :func:`bhr_learning.stage2.error_stats`), ``cycle_error_px`` (through the forward model, same targets),
+        ``target_spread_px`` (the targets' distance from the image centre: what a model ignoring its input
+        would score) and ``bound``.
+    """
+    from sensor_msgs.msg import Image, JointState
+    from visualization_msgs.msg import ImageMarker
+
+    frame = probe.wait_for_message("camera/image_raw", Image, timeout=30.0)
+    plan = plan_check(run_dir, targets=targets, seed=seed, image_size=(int(frame.width), int(frame.height)))
     states = probe.subscribe("joint_states", JointState, 50)
     markers = probe.subscribe("markers", ImageMarker, 50)
     publisher = probe.publisher("joint_commands", JointState)
     observed = []
-    for k, q in enumerate(joints):
-        observed.append(observe_pose(states, markers, publisher, names, q))
+    for k, q in enumerate(plan.joints):
+        observed.append(observe_pose(states, markers, publisher, plan.joint_names, q))
         if say is not None and (k + 1) % 5 == 0:
-            say(f"checked {k + 1}/{len(joints)} targets")
-    errors = reprojection_errors(chosen, np.stack(observed))
-    centre = np.array([320.0, 240.0])
-    return {
-        "targets": len(chosen),
-        "reprojection_px": error_stats(errors),
-        "cycle_error_px": error_stats(cycle_error(forward, inverse, chosen)),
-        "target_spread_px": error_stats(np.hypot(*(chosen[:, [0, 1, 3, 4]].reshape(-1, 2) - centre).T)),
-        "bound": REPROJECTION_BOUND_PX,
-    }
+            say(f"checked {k + 1}/{len(plan.joints)} targets")
+    return check_result(plan, np.stack(observed))
+
+
+def replay_check(run_dir: Path, *, targets: int, seed: int = 0, border_targets: bool = False) -> dict[str, Any]:
+    """:func:`check_inverse` offline: each pose rendered in the simulated sit world, markers by the real tracker.
+
+    Each commanded pose counts as reached and the tracker starts afresh on it (two frames of the same image), so
+    a marker half hidden is lost here where the running tracker, following the hand there, may keep it: a
+    pessimistic stand-in for the node graph, for comparing run folders and settings in seconds.
+    """
+    from bhr_perception.markers import MarkerTracker
+    from bhr_perception.render import SitRenderer
+
+    renderer = SitRenderer()
+    size = (renderer.width, renderer.height)
+    plan = plan_check(run_dir, targets=targets, seed=seed, image_size=size, border_targets=border_targets)
+    observed = []
+    for q in plan.joints:
+        image = renderer.render(dict(zip(plan.joint_names, q, strict=True))).image
+        tracker = MarkerTracker()
+        tracker.update(image)
+        found = tracker.update(image)
+        row: list[float] = []
+        for colour in ("red", "green"):
+            m = found.get(colour)
+            row += [math.nan] * 3 if m is None else [m.x, m.y, m.size]
+        observed.append(row)
+    return check_result(plan, np.array(observed))
 
 
 def within_bound(check: dict[str, Any]) -> bool:
     """The re-projection median and 95th percentile are inside :data:`REPROJECTION_BOUND_PX`."""
     stats = check["reprojection_px"]
     return bool(stats["median"] < REPROJECTION_BOUND_PX["median"] and stats["p95"] < REPROJECTION_BOUND_PX["p95"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bhr_ws.world_check RUN...``: :func:`replay_check` on run folders; 0, or 1 if one failed."""
+    parser = argparse.ArgumentParser(
+        prog="python -m bhr_ws.world_check",
+        description="Stage 2's check of PONNET's inverse replayed offline on run folders (poses rendered in the "
+        "simulated sit world, real marker tracker): re-projection error and hand positions lost.",
+    )
+    parser.add_argument("runs", nargs="+", type=Path, metavar="RUN", help="run folders with stage-2 outputs")
+    parser.add_argument("--targets", type=int, default=20, help="held-out targets per folder (the demo: 20, quick 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the target draw (the demo's --seed)")
+    parser.add_argument(
+        "--border-targets", action="store_true", help="draw from every held-out row, markers cut by the border too"
+    )
+    parser.add_argument("--json", type=Path, metavar="PATH", help="also write every result as JSON")
+    args = parser.parse_args(argv)
+    from bhr_learning.exploration import LimitsError
+    from bhr_learning.ponnet import PonnetFileError
+    from bhr_learning.stage2 import Stage2Error
+
+    results, failed = {}, 0
+    for run in args.runs:
+        try:
+            check = replay_check(run, targets=args.targets, seed=args.seed, border_targets=args.border_targets)
+        except (GraphError, PonnetFileError, Stage2Error, LimitsError, OSError) as exc:
+            print(f"{run}: {exc}", file=sys.stderr)
+            failed += 1
+            continue
+        results[str(run)] = check
+        stats, pool = check["reprojection_px"], check["target_pool"]
+        print(
+            f"{run}: median {stats['median']:.1f} px, 95th percentile {stats['p95']:.1f} px, "
+            f"{stats['missing']} of {stats['n'] + stats['missing']} hand positions lost "
+            f"({pool['whole_in_view']} of {pool['held_out']} held-out rows wholly in view)"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

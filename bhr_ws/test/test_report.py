@@ -183,7 +183,8 @@ def full_run(tmp_path_factory) -> Path:
     limits.record_stop("r_elbow", "min", StopEvidence(math.radians(-52.0), -0.95, 12.0, 0.08))
     write_limits(limits, run / "limits.yaml")
     learn_stage2(run / "bags" / "exploration", run, seed=1, epochs=20, hidden=8)
-    check = {"reprojection_px": {"median": 4.2, "p95": 21.0, "max": 40.3, "n": 58, "missing": 2}}
+    check = {"reprojection_px": {"median": 4.2, "p95": 21.0, "max": 40.3, "n": 58, "missing": 2}, "targets": 30}
+    check["target_pool"] = {"held_out": 110, "whole_in_view": 81, "image_size": [640, 480]}
     check["bound"] = {"median": 15.0, "p95": 80.0}
     check["within_bound"] = True
     (run / "stage2_check.json").write_text(json.dumps(check))
@@ -253,6 +254,7 @@ def test_full_run_shows_every_figure_and_the_studys_numbers(full_run):
     body = page[page.index("Body schema (body_schema.yaml)") :]
     assert re.search(r'v-matched">matched</span> the learned limbs are exactly the wiring', body)
     # Re-projection within the bound; Figure 31 says what it is in this report.
+    assert "30 targets drawn from the 81 of 110 held-out rows whose markers lie wholly in the 640 x 480 image" in page
     assert "median 4.2 &lt; 15.0 px" in page and "Figure 31 is stage 2&#x27;s PONNET figures" in page
     # Offline: no scripts, external style sheets or remote links.
     assert not {"script", "link", "iframe"} & set(parsed.tags)
