@@ -19,6 +19,7 @@ imitator:
     size_weight: 0.1            # size error against x and y error in the refinement (1 = alike)
     seen_weight: 10.0           # keep each limb near poses where stage 2 saw the hands; 0 = off
     rehearse_lost_fraction: 0.5 # a hand lost for more of a motion than this: plan it again away from there, repeat; 1 = never
+    rehearsal_rounds: 1         # rehearsals at most: 2 = a repeat still losing a hand is rehearsed again; 0 = never
     decouple_arms: true         # each hand's target moves only its own limb (body_schema.yaml, else the robot's arms)
     robot_description: ""       # "" = config/robot.yaml (arms; software limits when the run has no limits.yaml)
     start_timeout_s: 30.0       # wall seconds to wait for joint_states, markers and subscribers

@@ -152,12 +152,11 @@ def test_ponnet_reaches_its_targets_through_the_world(quick_run):
 def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
     """Table 3: every robot motion nearest its own demonstration; the lifts asserted, the whole matrix XFAIL if missed.
 
-    Measured through the node graph on thirteen real demo runs (docs/design.md, stage 3): the lifts were nearest
-    their own demonstrations, in row and column, in all thirteen; the whole check held in twelve (push and pull
-    margins, nearest other entry of the row or column over the diagonal - 1, 0.17-1.45; one of them only after
-    the robot's rehearsal of push and pull, whose first plans hid the hands). One missed by push vs pull
-    (margins 0.00 / -0.16). A miss of the whole check is therefore reported as XFAIL with the matrix, not
-    hidden; a lift that is not nearest its own demonstration fails.
+    Measured through the node graph (docs/design.md, stage 3): the lifts were nearest their own demonstrations, in
+    row and column, in every run measured; the whole check held in twelve of thirteen real demo run folders, and
+    the thirteenth missed in four of four runs by pull vs push (its right hand hidden behind the forearm through
+    most of pull); a folder that had held, run again three times, held once. A miss of the whole check is
+    therefore reported as XFAIL with the matrix, not hidden; a lift not nearest its own demonstration fails.
     """
     run, _ = quick_run
     table = json.loads((run / "dtw.json").read_text())

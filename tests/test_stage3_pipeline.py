@@ -13,6 +13,7 @@ runs, on the quick demo's own stage-2 outputs (tests/test_demo.py).
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -58,8 +59,9 @@ def test_real_clips_are_each_nearest_themselves_when_imitated(ros_graph, stage2_
 def test_rehearsal_repeats_the_motions_that_lost_a_hand(ros_graph, stage2_run, tmp_path):
     """With ``rehearse_lost_fraction:=0`` every motion that lost a marker at any step is planned again and repeated.
 
-    What is scored is the repeat; dtw.json names the rehearsed motions with their first-pass lost steps, and the
-    progress lines say so.
+    With ``rehearsal_rounds:=2`` a repeat that lost a marker again is rehearsed once more. What is scored is the last
+    repeat; dtw.json names the rehearsed motions with their lost steps in every replaced pass, and the progress
+    lines say so.
     """
     from bhr_ws.imitate import run_imitator, start_robot
 
@@ -67,7 +69,7 @@ def test_rehearsal_repeats_the_motions_that_lost_a_hand(ros_graph, stage2_run, t
     lines: list[str] = []
     report = run_imitator(
         ros_graph, stage2_run, [], out=tmp_path / "rehearse", rtf=2.0, say=lines.append,
-        params={"rehearse_lost_fraction": 0.0},
+        params={"rehearse_lost_fraction": 0.0, "rehearsal_rounds": 2},
     )  # fmt: skip
     rehearsal = report["rehearsal"]
     print("rehearsed:", rehearsal, "scored lost steps:", report["lost_markers"])
@@ -78,9 +80,15 @@ def test_rehearsal_repeats_the_motions_that_lost_a_hand(ros_graph, stage2_run, t
     settings = report["settings"]
     assert settings["rehearse_lost_fraction"] == 0.0 and settings["view_tilt_deg"] == VIEW_TILT_DEG, settings
     assert settings["dtw_normalisation"] == "common" and settings["size_map"] == "local", settings
-    for label, first in rehearsal["motions"].items():
-        assert label in report["labels"] and sum(first["lost_steps_first_pass"].values()) > 0, rehearsal
-    assert any("rehearsal:" in line for line in lines) == bool(rehearsal["motions"]), lines
+    assert rehearsal["rounds"] == 2 and settings["rehearsal_rounds"] == 2
+    passes = [len(m["lost_steps_by_pass"]) for m in rehearsal["motions"].values()]
+    assert rehearsal["rounds_done"] == max(passes, default=0) <= 2, rehearsal
+    for label, motion in rehearsal["motions"].items():
+        assert label in report["labels"] and sum(motion["lost_steps_first_pass"].values()) > 0, rehearsal
+        # Each replaced pass lost a marker (that is why it was replaced); the first one is the first pass.
+        assert motion["lost_steps_by_pass"][0] == motion["lost_steps_first_pass"], rehearsal
+        assert all(sum(lost.values()) > 0 for lost in motion["lost_steps_by_pass"]), rehearsal
+    assert any(re.match(r".*rehearsal 1/2: ", line) for line in lines) == bool(rehearsal["motions"]), lines
     assert report["every_diagonal_is_minimum"] in (True, False) and len(report["matrix"]) == 4
 
 

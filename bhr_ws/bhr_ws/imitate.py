@@ -29,7 +29,7 @@ from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signal
 CAMERA_RATE_HZ = 10.0
 #: Wall seconds for the imitator to load and plan (torch import, PONNET) before its first line.
 STARTUP_TIMEOUT_S = 180.0
-_MILESTONE = re.compile(r"(motion \d+/\d+ .*|all motions done.*|rehearsal: .*|imitation finished.*)")
+_MILESTONE = re.compile(r"(motion \d+/\d+ .*|all motions done.*|rehearsal( \d+/\d+)?: .*|imitation finished.*)")
 _PLAN = re.compile(r"(\d+) motions: .*?; ([\d.]+) s of commands")
 _ETA = re.compile(r"ETA (\d+) s")
 

@@ -31,6 +31,7 @@ import numpy as np
 from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.imitation import (
     COLOURS,
+    REHEARSAL_ROUNDS,
     SEEN_WEIGHT,
     SIZE_MAPS,
     SIZE_WEIGHT,
@@ -63,6 +64,7 @@ class ReplaySettings:
     scope: str = "pooled"
     seed: int = 0
     rehearse_lost_fraction: float = 0.5
+    rehearsal_rounds: int = REHEARSAL_ROUNDS
 
 
 def demonstration_files(run: Path, bvh: list[Path] | None, seed: int, scratch: Path) -> list[Path]:
@@ -123,15 +125,29 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
 
     plans = list(prep.plans)
     executed = execute(plans)
-    # The imitator's rehearsal: motions that lost a hand for most of their steps, planned again away from there.
-    replanned = rehearsal_plans(
-        demos, stage2, plans, executed, settings.rehearse_lost_fraction, size_map=settings.size_map
-    )
-    rehearsal = {}
-    for i, plan in sorted(replanned.items()):
-        rehearsal[prep.labels[i]] = {"lost_steps_first_pass": executed[i].lost_counts}
-        plans[i] = plan
-    if replanned:
+    # The imitator's rehearsal: motions that lost a hand for most of their steps, planned again away from every
+    # pose where it was lost so far, up to rehearsal_rounds times.
+    rehearsal: dict[str, Any] = {}
+    replaced: list = []
+    for _ in range(settings.rehearsal_rounds):
+        replanned = rehearsal_plans(
+            demos,
+            stage2,
+            plans,
+            executed,
+            settings.rehearse_lost_fraction,
+            size_map=settings.size_map,
+            earlier=replaced,
+        )
+        if not replanned:
+            break
+        for i, plan in sorted(replanned.items()):
+            motion = rehearsal.setdefault(
+                prep.labels[i], {"lost_steps_first_pass": executed[i].lost_counts, "lost_steps_by_pass": []}
+            )
+            motion["lost_steps_by_pass"].append(executed[i].lost_counts)
+            replaced.append((plans[i], executed[i]))
+            plans[i] = plan
         executed = execute(plans)
     position_error = {}
     for label, plan, run_ in zip(prep.labels, plans, executed, strict=True):
@@ -174,6 +190,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--rehearse-lost-fraction", type=float, default=0.5, help="rehearse motions losing a hand longer (1 = never)"
     )
+    parser.add_argument(
+        "--rehearsal-rounds", type=int, default=REHEARSAL_ROUNDS, help="rehearsals at most (0 = never rehearse)"
+    )
     parser.add_argument("--json", type=Path, metavar="PATH", help="also write every result as JSON")
     return parser
 
@@ -191,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         scope=args.scope,
         seed=args.seed,
         rehearse_lost_fraction=args.rehearse_lost_fraction,
+        rehearsal_rounds=args.rehearsal_rounds,
     )
     results, failed = [], []
     np.set_printoptions(precision=2, suppress=True)

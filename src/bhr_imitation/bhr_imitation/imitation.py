@@ -97,15 +97,22 @@ Decisions (measured on the simulated robot; see docs/design.md):
   assignment's summed effect 4.0-8.5 times the other's). That the
   learned forward model credits the other arm with a large effect at all is why the coupling is cut by
   structure rather than left for the models to sort out.
-- **Rehearsal** (the imitator's ``rehearse_lost_fraction``, default 0.5): a motion in which a hand was lost
-  for more than that fraction of its steps is planned again with the refinement kept
-  :data:`AVOID_RADIUS` away from every pose where that hand was lost (:func:`to_rehearse`,
-  :func:`lost_poses`, :attr:`PonnetInverseModel.avoid`) and performed again; the repeat is what is scored,
-  and dtw.json's ``rehearsal`` names the motions with their first-pass lost steps. The robot cannot know
-  beforehand that a pose hides its hand behind its own upper arm (those poses lie within 7 % of poses where
-  stage 2 saw the hands), but it sees it happen. A real run (seed 2) lost both hands through push and pull
-  (104 of 104 steps) and failed Table 3 (margins -0.23 / -0.10); rehearsed, 33 steps were lost and Table 3
-  held (0.17 / 0.20).
+- **Rehearsal** (the imitator's ``rehearse_lost_fraction``, default 0.5, and ``rehearsal_rounds``, default
+  :data:`REHEARSAL_ROUNDS` = 1): a motion in which a hand was lost for more than that fraction of its steps
+  is planned again with the refinement kept :data:`AVOID_RADIUS` away from every pose where that hand was
+  lost so far (:func:`to_rehearse`, :func:`lost_poses`, :attr:`PonnetInverseModel.avoid`) and performed
+  again; with ``rehearsal_rounds`` > 1 a repeat that still loses a hand that long is rehearsed again. The
+  last repeat is what is scored, and dtw.json's ``rehearsal`` names the motions with their lost steps in
+  every replaced pass. The robot cannot know beforehand that a pose hides its hand behind its own upper arm
+  (those poses lie within 7 % of poses where stage 2 saw the hands), but it sees it happen. A real run (seed
+  2) lost both hands through push and pull (104 of 104 steps) and failed Table 3 (margins -0.23 / -0.10);
+  rehearsed, 33 steps were lost and Table 3 held (0.17 / 0.20). Another (seed 0, from a fresh clone) lost the
+  right hand through 13 of 23 steps of pull and 15 of the repeat (poses near the first ones hid it behind the
+  forearm too) and missed Table 3 (pull margin -0.38). Offline (``python -m bhr_ws.replay``) a second round
+  fixed it (-0.39 -> 0.04; thirteen run folders 13 of 13 held against 12 of 13; the real clips 8 of 8 either
+  way), but through the node graph it did not (-0.26, 13 red steps lost), so one round stays the default.
+  A lower fraction (0.3) or a larger radius (0.25) lost fewer steps offline but cost the real clips (Table 3
+  held in 3-5 of 6 folders).
 - **Seen poses** (``seen_weight``, default 10): the refinement pays for moving a limb further than 5 % of its
   joints' ranges from the nearest pose where stage 2 saw the hands (``exploration_samples.csv``): there the
   forward model was fitted, and a hand hidden behind the robot's own upper arm never entered its training
@@ -228,6 +235,8 @@ SEEN_WEIGHT = 10.0
 #: with this weight (see "Rehearsal").
 AVOID_RADIUS = 0.15
 AVOID_WEIGHT = 100.0
+#: Rehearsals at most; with more than one, a repeat still losing a hand is rehearsed again (see "Rehearsal").
+REHEARSAL_ROUNDS = 1
 
 
 class ImitationError(RuntimeError):
@@ -1268,18 +1277,20 @@ def rehearsal_plans(
     fraction: float,
     *,
     size_map: str = "local",
+    earlier: Sequence[tuple[ImitationPlan, ExecutedTrajectory]] = (),
 ) -> dict[int, ImitationPlan]:
     """New plans for the motions that lost a hand for more than ``fraction`` of their steps (:func:`to_rehearse`).
 
     They are planned as :func:`prepare_imitation` plans them, with the refinement kept away from every pose where a
-    hand was lost in ``executed`` (:func:`lost_poses`, :attr:`PonnetInverseModel.avoid`); ``fraction`` >= 1 never
-    rehearses. Returns motion index -> plan (empty when nothing is to be rehearsed).
+    hand was lost in ``executed`` and in the ``earlier`` passes (plan, what it executed) of a previous rehearsal
+    (:func:`lost_poses`, :attr:`PonnetInverseModel.avoid`); ``fraction`` >= 1 never rehearses. Returns motion
+    index -> plan (empty when nothing is to be rehearsed).
     """
     again = to_rehearse(executed, fraction)
     if not again:
         return {}
     inverse = stage2.inverse
-    inverse.avoid = lost_poses(plans, executed)
+    inverse.avoid = lost_poses([*plans, *(p for p, _ in earlier)], [*executed, *(e for _, e in earlier)])
     try:
         replanned = prepare_imitation(demonstrations, stage2, size_map=size_map)
     finally:

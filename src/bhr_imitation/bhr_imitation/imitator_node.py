@@ -41,6 +41,7 @@ from bhr_imitation.bvh import UNIT_SCALES
 from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.imitation import (
     COLOURS,
+    REHEARSAL_ROUNDS,
     SEEN_WEIGHT,
     SIZE_MAPS,
     SIZE_WEIGHT,
@@ -107,6 +108,7 @@ SETTINGS = (
     "seen_weight",
     "decouple_arms",
     "rehearse_lost_fraction",
+    "rehearsal_rounds",
     "dtw_normalisation",
     "dtw_scope",
 )
@@ -181,6 +183,15 @@ class Imitator(Node):
                 "A motion whose hand was lost for more than this fraction of its steps is planned again away "
                 "from where the hands were lost and repeated (the repeat is scored); 1 = never",
                 float_range=(0.0, 1.0),
+            ),
+        ).value
+        self._rehearsal_rounds = p(
+            "rehearsal_rounds",
+            REHEARSAL_ROUNDS,
+            descriptor(
+                "Rehearsals at most: a repeat that still lost a hand that long is rehearsed again, away from "
+                "every pose where it was lost so far; 0 = never rehearse",
+                int_range=(0, 10),
             ),
         ).value
         refine_steps = p(
@@ -281,7 +292,14 @@ class Imitator(Node):
         self._step = 0
         self._step_times: list[list[float]] = [[] for _ in self._prep.plans]
         self._queue = list(range(1, len(self._prep.plans)))  # motions after the first, in order
-        self._rehearsal: dict[str, Any] | None = None
+        self._rehearsal: dict[str, Any] = {
+            "lost_fraction": self._rehearse_fraction,
+            "rounds": self._rehearsal_rounds,
+            "rounds_done": 0,
+            "motions": {},
+        }
+        #: (plan, what it executed) of every pass a rehearsal replaced: their lost poses stay avoided.
+        self._replaced: list[tuple[Any, Any]] = []
         self._tail_started = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._created = self._steady.now()
@@ -391,7 +409,7 @@ class Imitator(Node):
             waited = (self._steady.now() - self._tail_started).nanoseconds * 1e-9
             if self._log.latest() >= last or waited > TAIL_TIMEOUT_S:
                 executed = self._executed()
-                if self._rehearsal is None and self._rehearse(executed, now):
+                if self._rehearsal["rounds_done"] < self._rehearsal_rounds and self._rehearse(executed, now):
                     return
                 self._state = "done"
                 self._finish(executed)
@@ -413,10 +431,15 @@ class Imitator(Node):
 
     def _rehearse(self, executed: list, now: float) -> bool:
         """Plan the motions that lost a hand again, away from where the hands were lost; True if any repeat."""
-        self._rehearsal = {"lost_fraction": self._rehearse_fraction, "motions": {}}
         try:
             replanned = rehearsal_plans(
-                self._demos, self._stage2, self._prep.plans, executed, self._rehearse_fraction, size_map=self._size_map
+                self._demos,
+                self._stage2,
+                self._prep.plans,
+                executed,
+                self._rehearse_fraction,
+                size_map=self._size_map,
+                earlier=self._replaced,
             )
         except ImitationError as exc:
             self.get_logger().error(str(exc))
@@ -424,15 +447,20 @@ class Imitator(Node):
         if not replanned:
             return False
         again = sorted(replanned)
+        self._rehearsal["rounds_done"] += 1
         for i in again:
             label = self._prep.labels[i]
-            self._rehearsal["motions"][label] = {"lost_steps_first_pass": executed[i].lost_counts}
+            motion = self._rehearsal["motions"].setdefault(
+                label, {"lost_steps_first_pass": executed[i].lost_counts, "lost_steps_by_pass": []}
+            )
+            motion["lost_steps_by_pass"].append(executed[i].lost_counts)
+            self._replaced.append((self._prep.plans[i], executed[i]))
             self._prep.plans[i] = replanned[i]
             self._step_times[i] = []
         self.get_logger().info(
-            "rehearsal: a hand was lost for most of "
+            f"rehearsal {self._rehearsal['rounds_done']}/{self._rehearsal_rounds}: a hand was lost for most of "
             + ", ".join(f"{self._prep.labels[i]} ({executed[i].lost_counts})" for i in again)
-            + "; planned again away from the poses where it was lost, and repeated"
+            + "; planned again away from every pose where it was lost, and repeated"
         )
         self._queue = list(again[1:])
         self._begin_motion(again[0], now)

@@ -6,6 +6,7 @@ import csv
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -285,6 +286,29 @@ def test_rehearsal_picks_motions_that_lost_a_hand_and_the_poses_to_avoid():
     poses = im.lost_poses(plans, executed)
     np.testing.assert_array_equal(poses["green"], [[2.0, 3.0]])
     np.testing.assert_array_equal(poses["red"], [[10.0, 11.0], [12.0, 13.0], [14.0, 15.0]])
+
+
+def test_a_second_rehearsal_avoids_the_poses_lost_in_every_earlier_pass(monkeypatch):
+    times = np.arange(4) * 0.125
+    plan = im.ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2), ("a", "b"), {})
+    repeat = im.ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2) + 100, ("a", "b"), {})
+    lost_first = im.ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[1, 0], [1, 0], [1, 0], [0, 0]], bool))
+    lost_again = im.ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[0, 0], [1, 0], [1, 0], [1, 0]], bool))
+    seen = {}
+
+    def replan(demonstrations, stage2, size_map):
+        seen["avoid"] = stage2.inverse.avoid
+        return SimpleNamespace(plans=["replanned"])
+
+    monkeypatch.setattr(im, "prepare_imitation", replan)
+    stage2 = SimpleNamespace(inverse=SimpleNamespace(avoid=None))
+    # The repeat lost the hand again: planned once more, away from where it was lost in both passes.
+    out = im.rehearsal_plans([], stage2, [repeat], [lost_again], 0.5, earlier=[(plan, lost_first)])
+    assert out == {0: "replanned"} and stage2.inverse.avoid is None
+    np.testing.assert_array_equal(seen["avoid"]["red"], [[102, 103], [104, 105], [106, 107], [0, 1], [2, 3], [4, 5]])
+    assert seen["avoid"]["green"].size == 0
+    # A repeat that kept its hands in view is not rehearsed again.
+    assert im.rehearsal_plans([], stage2, [repeat], [lost_first], 0.75, earlier=[(plan, lost_first)]) == {}
 
 
 def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
