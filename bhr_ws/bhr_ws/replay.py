@@ -38,11 +38,11 @@ from bhr_imitation.imitation import (
     VIEW_TILT_DEG,
     ImitationError,
     MarkerLog,
+    Rehearsal,
     executed_trajectory,
     load_stage2,
     prepare_imitation,
     read_demonstrations,
-    rehearsal_plans,
     score_imitation,
     table3_checks,
 )
@@ -127,26 +127,9 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
     executed = execute(plans)
     # The imitator's rehearsal: motions that lost a hand for most of their steps, planned again away from every
     # pose where it was lost so far, up to rehearsal_rounds times.
-    rehearsal: dict[str, Any] = {}
-    replaced: list = []
-    for _ in range(settings.rehearsal_rounds):
-        replanned = rehearsal_plans(
-            demos,
-            stage2,
-            plans,
-            executed,
-            settings.rehearse_lost_fraction,
-            size_map=settings.size_map,
-            earlier=replaced,
-        )
-        if not replanned:
-            break
-        for i, plan in sorted(replanned.items()):
-            motion = rehearsal.setdefault(
-                prep.labels[i], {"lost_steps_first_pass": executed[i].lost_counts, "lost_steps_by_pass": []}
-            )
-            motion["lost_steps_by_pass"].append(executed[i].lost_counts)
-            replaced.append((plans[i], executed[i]))
+    rehearsal = Rehearsal(settings.rehearse_lost_fraction, settings.rehearsal_rounds)
+    while replanned := rehearsal.next_round(demos, stage2, plans, executed, prep.labels, size_map=settings.size_map):
+        for i, plan in replanned.items():
             plans[i] = plan
         executed = execute(plans)
     position_error = {}
@@ -167,7 +150,7 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
         **table3_checks(scores.matrix, prep.labels),
         "lost_markers": {label: e.lost_counts for label, e in zip(prep.labels, executed, strict=True)},
         "median_position_error_px": position_error,
-        "rehearsal": rehearsal,
+        "rehearsal": rehearsal.motions,
     }
 
 

@@ -1298,6 +1298,63 @@ def rehearsal_plans(
     return {i: replanned.plans[i] for i in again}
 
 
+@dataclass
+class Rehearsal:
+    """The rehearsals of one imitation so far: the passes they replaced and what dtw.json's ``rehearsal`` says.
+
+    Attributes
+    ----------
+    lost_fraction, rounds
+        ``rehearse_lost_fraction`` and ``rehearsal_rounds`` (see the module docstring, "Rehearsal").
+    rounds_done
+        Rounds that rehearsed at least one motion.
+    motions
+        Label -> ``lost_steps_first_pass`` and ``lost_steps_by_pass`` (lost steps of every replaced pass).
+    replaced
+        (plan, what it executed) of every replaced pass: their lost poses stay avoided.
+    """
+
+    lost_fraction: float
+    rounds: int
+    rounds_done: int = 0
+    motions: dict[str, dict[str, Any]] = field(default_factory=dict)
+    replaced: list[tuple[ImitationPlan, ExecutedTrajectory]] = field(default_factory=list)
+
+    def next_round(
+        self,
+        demonstrations: Sequence[Demonstration],
+        stage2: Stage2Model,
+        plans: Sequence[ImitationPlan],
+        executed: Sequence[ExecutedTrajectory],
+        labels: Sequence[str],
+        *,
+        size_map: str = "local",
+    ) -> dict[int, ImitationPlan]:
+        """:func:`rehearsal_plans` for the next round, recording the passes they replace; empty when none is left."""
+        if self.rounds_done >= self.rounds:
+            return {}
+        replanned = rehearsal_plans(
+            demonstrations, stage2, plans, executed, self.lost_fraction, size_map=size_map, earlier=self.replaced
+        )
+        if replanned:
+            self.rounds_done += 1
+        for i in sorted(replanned):
+            lost = executed[i].lost_counts
+            motion = self.motions.setdefault(labels[i], {"lost_steps_first_pass": lost, "lost_steps_by_pass": []})
+            motion["lost_steps_by_pass"].append(lost)
+            self.replaced.append((plans[i], executed[i]))
+        return replanned
+
+    def to_dict(self) -> dict[str, Any]:
+        """dtw.json's ``rehearsal``."""
+        return {
+            "lost_fraction": self.lost_fraction,
+            "rounds": self.rounds,
+            "rounds_done": self.rounds_done,
+            "motions": self.motions,
+        }
+
+
 # -- scores ------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ImitationScores:

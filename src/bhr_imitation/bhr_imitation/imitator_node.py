@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import rclpy
@@ -48,12 +47,12 @@ from bhr_imitation.imitation import (
     VIEW_TILT_DEG,
     ImitationError,
     MarkerLog,
+    Rehearsal,
     command_velocities,
     executed_trajectory,
     load_stage2,
     prepare_imitation,
     read_demonstrations,
-    rehearsal_plans,
     score_imitation,
     write_results,
 )
@@ -292,14 +291,7 @@ class Imitator(Node):
         self._step = 0
         self._step_times: list[list[float]] = [[] for _ in self._prep.plans]
         self._queue = list(range(1, len(self._prep.plans)))  # motions after the first, in order
-        self._rehearsal: dict[str, Any] = {
-            "lost_fraction": self._rehearse_fraction,
-            "rounds": self._rehearsal_rounds,
-            "rounds_done": 0,
-            "motions": {},
-        }
-        #: (plan, what it executed) of every pass a rehearsal replaced: their lost poses stay avoided.
-        self._replaced: list[tuple[Any, Any]] = []
+        self._rehearsal = Rehearsal(self._rehearse_fraction, self._rehearsal_rounds)
         self._tail_started = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._created = self._steady.now()
@@ -409,7 +401,7 @@ class Imitator(Node):
             waited = (self._steady.now() - self._tail_started).nanoseconds * 1e-9
             if self._log.latest() >= last or waited > TAIL_TIMEOUT_S:
                 executed = self._executed()
-                if self._rehearsal["rounds_done"] < self._rehearsal_rounds and self._rehearse(executed, now):
+                if self._rehearse(executed, now):
                     return
                 self._state = "done"
                 self._finish(executed)
@@ -432,14 +424,8 @@ class Imitator(Node):
     def _rehearse(self, executed: list, now: float) -> bool:
         """Plan the motions that lost a hand again, away from where the hands were lost; True if any repeat."""
         try:
-            replanned = rehearsal_plans(
-                self._demos,
-                self._stage2,
-                self._prep.plans,
-                executed,
-                self._rehearse_fraction,
-                size_map=self._size_map,
-                earlier=self._replaced,
+            replanned = self._rehearsal.next_round(
+                self._demos, self._stage2, self._prep.plans, executed, self._prep.labels, size_map=self._size_map
             )
         except ImitationError as exc:
             self.get_logger().error(str(exc))
@@ -447,18 +433,11 @@ class Imitator(Node):
         if not replanned:
             return False
         again = sorted(replanned)
-        self._rehearsal["rounds_done"] += 1
         for i in again:
-            label = self._prep.labels[i]
-            motion = self._rehearsal["motions"].setdefault(
-                label, {"lost_steps_first_pass": executed[i].lost_counts, "lost_steps_by_pass": []}
-            )
-            motion["lost_steps_by_pass"].append(executed[i].lost_counts)
-            self._replaced.append((self._prep.plans[i], executed[i]))
             self._prep.plans[i] = replanned[i]
             self._step_times[i] = []
         self.get_logger().info(
-            f"rehearsal {self._rehearsal['rounds_done']}/{self._rehearsal_rounds}: a hand was lost for most of "
+            f"rehearsal {self._rehearsal.rounds_done}/{self._rehearsal.rounds}: a hand was lost for most of "
             + ", ".join(f"{self._prep.labels[i]} ({executed[i].lost_counts})" for i in again)
             + "; planned again away from every pose where it was lost, and repeated"
         )
@@ -487,7 +466,7 @@ class Imitator(Node):
                 "marker_tolerance_s": self._tolerance,
                 "limits_source": self._stage2.limits_source,
                 "arms": self._stage2.arms.to_dict() if self._stage2.arms is not None else "coupled",
-                "rehearsal": self._rehearsal,
+                "rehearsal": self._rehearsal.to_dict(),
                 "settings": self._settings,
             },
         )
