@@ -1,4 +1,4 @@
-"""Shared ROS edges for every BHR node: parameter descriptors and the clean run/shutdown pattern.
+"""Shared ROS edges for every BHR node: parameters declared from a dataclass and the clean run/shutdown pattern.
 
 Every executable's ``main`` goes through :func:`run_node`, so all of them shut down the same way on
 SIGINT and SIGTERM (no traceback, node destroyed before ``rclpy.try_shutdown``) and turn a bad start-up
@@ -7,18 +7,27 @@ SIGINT and SIGTERM (no traceback, node destroyed before ``rclpy.try_shutdown``) 
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
-__all__ = ["StartupError", "descriptor", "run_node"]
+from bhr_driver.params import ParamSpec, check_value, param_specs
+
+__all__ = ["StartupError", "declare_parameters", "descriptor", "run_node"]
+
+T = TypeVar("T")
+
+_ARRAY_ELEMENTS = {"integer": int, "double": float, "string": str, "bool": bool}
 
 
 class StartupError(RuntimeError):
@@ -39,6 +48,61 @@ def descriptor(
     if int_range is not None:
         result.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
     return result
+
+
+def _descriptor_of(spec: ParamSpec) -> ParameterDescriptor:
+    info = spec.info
+    text = info.description
+    if info.choices is not None and "one of" not in text:
+        text = f"{text} (one of: {', '.join(str(c) for c in info.choices)})"
+    float_range = int_range = None
+    if info.value_range is not None and not info.dynamic_typing:
+        if isinstance(spec.default, float) or (isinstance(spec.default, list) and info.array_type == "double"):
+            float_range = (float(info.value_range[0]), float(info.value_range[1]))
+        else:
+            int_range = (int(info.value_range[0]), int(info.value_range[1]))
+    result = descriptor(text, float_range=float_range, int_range=int_range, read_only=info.read_only)
+    # An empty list has no element type in ROS parameters (a YAML `[]` arrives as NOT_SET, a Python [] as
+    # a byte array), so such a parameter is dynamically typed and its elements are checked here.
+    result.dynamic_typing = info.dynamic_typing or (isinstance(spec.default, list) and not spec.default)
+    return result
+
+
+def _declared_value(spec: ParamSpec, param: Parameter) -> Any:
+    if not (isinstance(spec.default, list) and not spec.default):
+        return param.value
+    if param.type_ == Parameter.Type.NOT_SET or (param.type_ == Parameter.Type.BYTE_ARRAY and not param.value):
+        return []
+    element = _ARRAY_ELEMENTS[spec.info.array_type]
+    values = list(param.value) if isinstance(param.value, list | tuple) else None
+    if values is None or not all(
+        isinstance(v, element) and not (element is int and isinstance(v, bool)) for v in values
+    ):
+        raise StartupError(
+            f"parameter {spec.name}: expected a list of {spec.info.array_type} values, got {param.value!r}"
+        )
+    return values
+
+
+def declare_parameters(node: Node, spec: type[T], **overrides: Any) -> T:
+    """Declare every field of the dataclass ``spec`` (built with :func:`bhr_driver.params.param`) on ``node``.
+
+    Each parameter gets its description, range and read-only flag from the field; a value outside its
+    choices (or of the wrong element type) raises :class:`StartupError` naming the parameter and what it
+    accepts. ``overrides`` replace a field's default (a node that computes one at start-up). Returns the
+    dataclass filled with the values the node was started with.
+    """
+    values = {}
+    for item in param_specs(spec):
+        if item.name in overrides:
+            item = dataclasses.replace(item, default=overrides[item.name])
+        declared = node.declare_parameter(item.name, item.default, _descriptor_of(item))
+        value = _declared_value(item, declared)
+        reason = check_value(item, value)
+        if reason is not None:
+            raise StartupError(f"parameter {item.name}: {reason}")
+        values[item.name] = value
+    return spec(**values)
 
 
 def run_node(

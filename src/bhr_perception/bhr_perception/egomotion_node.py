@@ -12,7 +12,9 @@ parameters at the edges.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
@@ -22,7 +24,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
-from bhr_driver.node_utils import StartupError, descriptor, run_node
+from bhr_driver.node_utils import StartupError, declare_parameters, run_node
+from bhr_driver.params import param
 from bhr_perception.egomotion import ESTIMATORS, EgomotionTracker
 from bhr_perception.image_conv import ImageConversionError, image_to_gray
 
@@ -31,92 +34,62 @@ from bhr_perception.image_conv import ImageConversionError, image_to_gray
 IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
+@dataclass(frozen=True)
+class EgomotionParams:
+    """The egomotion node's parameters (config/egomotion.yaml)."""
+
+    estimator: str = param(
+        "ransac",
+        "Global motion fit: ransac (robust affine, default), lmeds, lstsq (the study's pseudo-inverse "
+        "affine, no outlier rejection) or homography (pure head rotation)",
+        choices=ESTIMATORS,
+    )
+    max_corners: int = param(200, "Most features tracked at once", value_range=(4, 10000))
+    quality_level: float = param(0.01, "Shi-Tomasi quality relative to the best corner", value_range=(1e-6, 1.0))
+    min_distance: float = param(8.0, "Minimum feature spacing (px)", value_range=(0.0, 1000.0))
+    block_size: int = param(7, "Shi-Tomasi neighbourhood (px)", value_range=(3, 99))
+    win_size: int = param(21, "Lucas-Kanade window side per pyramid level (px)", value_range=(5, 201))
+    max_level: int = param(3, "Lucas-Kanade pyramid levels above the full image", value_range=(0, 8))
+    fb_threshold_px: float = param(
+        1.0, "Largest forward-backward round-trip error of a track (px)", value_range=(0.0, 100.0)
+    )
+    min_features: int = param(100, "Re-detect features when fewer survive (<= max_corners)", value_range=(0, 10000))
+    min_inliers: int = param(
+        20, "A frame whose fit has fewer inliers is skipped (<= max_corners)", value_range=(4, 10000)
+    )
+    ransac_threshold_px: float = param(
+        3.0, "RANSAC reprojection threshold (ransac, homography; px)", value_range=(0.001, 100.0)
+    )
+    refine_threshold_px: float = param(
+        0.5,
+        "ransac/homography: refit the tracks within this distance of the model (px); 0 = off",
+        value_range=(0.0, 100.0),
+    )
+    max_consecutive_skips: int = param(
+        5, "Skipped frames in a row before tracking restarts from the current frame", value_range=(0, 1_000_000)
+    )
+    grid_cols: int = param(4, "Feature detection grid: columns", value_range=(1, 64))
+    grid_rows: int = param(3, "Feature detection grid: rows", value_range=(1, 64))
+    skip_log_period_s: float = param(5.0, "Skipped frames are logged at most this often (s)", value_range=(0.1, 3600.0))
+    diagnostics_period_s: float = param(1.0, "Period of the diagnostics message (s)", value_range=(0.1, 60.0))
+
+    def tracker_settings(self) -> dict:
+        """The keyword arguments of :class:`EgomotionTracker` (everything but the estimator and the node's own)."""
+        own = {"estimator", "skip_log_period_s", "diagnostics_period_s"}
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in own}
+
+
 class EgomotionNode(Node):
     """ROS edge of :class:`~bhr_perception.egomotion.EgomotionTracker`."""
 
     def __init__(self) -> None:
         super().__init__("egomotion")
-        p = self.declare_parameter
-        estimator = p(
-            "estimator",
-            "ransac",
-            descriptor(
-                "Global motion fit: ransac (robust affine, default), lmeds, lstsq (the study's pseudo-inverse "
-                "affine, no outlier rejection) or homography (pure head rotation)"
-            ),
-        ).value
-        if estimator not in ESTIMATORS:
-            raise StartupError(f"parameter estimator: {estimator!r} is not one of {', '.join(ESTIMATORS)}")
-        settings = {
-            "max_corners": p(
-                "max_corners", 200, descriptor("Most features tracked at once", int_range=(4, 10000))
-            ).value,
-            "quality_level": p(
-                "quality_level",
-                0.01,
-                descriptor("Shi-Tomasi quality relative to the best corner", float_range=(1e-6, 1.0)),
-            ).value,
-            "min_distance": p(
-                "min_distance", 8.0, descriptor("Minimum feature spacing (px)", float_range=(0.0, 1000.0))
-            ).value,
-            "block_size": p("block_size", 7, descriptor("Shi-Tomasi neighbourhood (px)", int_range=(3, 99))).value,
-            "win_size": p(
-                "win_size", 21, descriptor("Lucas-Kanade window side per pyramid level (px)", int_range=(5, 201))
-            ).value,
-            "max_level": p(
-                "max_level", 3, descriptor("Lucas-Kanade pyramid levels above the full image", int_range=(0, 8))
-            ).value,
-            "fb_threshold_px": p(
-                "fb_threshold_px",
-                1.0,
-                descriptor("Largest forward-backward round-trip error of a track (px)", float_range=(0.0, 100.0)),
-            ).value,
-            "min_features": p(
-                "min_features",
-                100,
-                descriptor("Re-detect features when fewer survive (<= max_corners)", int_range=(0, 10000)),
-            ).value,
-            "min_inliers": p(
-                "min_inliers",
-                20,
-                descriptor("A frame whose fit has fewer inliers is skipped (<= max_corners)", int_range=(4, 10000)),
-            ).value,
-            "ransac_threshold_px": p(
-                "ransac_threshold_px",
-                3.0,
-                descriptor("RANSAC reprojection threshold (ransac, homography; px)", float_range=(0.001, 100.0)),
-            ).value,
-            "refine_threshold_px": p(
-                "refine_threshold_px",
-                0.5,
-                descriptor(
-                    "ransac/homography: refit the tracks within this distance of the model (px); 0 = off",
-                    float_range=(0.0, 100.0),
-                ),
-            ).value,
-            "max_consecutive_skips": p(
-                "max_consecutive_skips",
-                5,
-                descriptor(
-                    "Skipped frames in a row before tracking restarts from the current frame",
-                    int_range=(0, 1_000_000),
-                ),
-            ).value,
-            "grid_cols": p("grid_cols", 4, descriptor("Feature detection grid: columns", int_range=(1, 64))).value,
-            "grid_rows": p("grid_rows", 3, descriptor("Feature detection grid: rows", int_range=(1, 64))).value,
-        }
-        self._skip_log_period = p(
-            "skip_log_period_s",
-            5.0,
-            descriptor("Skipped frames are logged at most this often (s)", float_range=(0.1, 3600.0)),
-        ).value
-        diag_period = p(
-            "diagnostics_period_s",
-            1.0,
-            descriptor("Period of the diagnostics message (s)", float_range=(0.1, 60.0)),
-        ).value
+        params = declare_parameters(self, EgomotionParams)
+        estimator = params.estimator
+        self._skip_log_period = params.skip_log_period_s
+        diag_period = params.diagnostics_period_s
         try:
-            self.tracker = EgomotionTracker(estimator, **settings)
+            self.tracker = EgomotionTracker(estimator, **params.tracker_settings())
         except ValueError as exc:
             raise StartupError(f"invalid egomotion parameters: {exc}") from exc
 

@@ -1,0 +1,103 @@
+"""Parameters declared from a dataclass: descriptors, ranges, choices, empty arrays, overrides."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from bhr_driver.node_utils import StartupError, declare_parameters
+from bhr_driver.params import check_value, param, param_specs
+
+
+@dataclass(frozen=True)
+class Spec:
+    mode: str = param("fast", "How to run", choices=("fast", "slow"))
+    rate_hz: float = param(50.0, "Cycle rate (Hz)", value_range=(1.0, 1000.0))
+    count: int = param(3, "How many", value_range=(0, 10))
+    port: str = param("sim", "Where", read_only=True)
+    ids: list = param([], "Servo ids; [] = none", array_type="integer")
+    names: list = param(["a", "b"], "Joint names")
+
+
+def test_specs_keep_declaration_order_defaults_and_info():
+    specs = param_specs(Spec)
+    assert [s.name for s in specs] == ["mode", "rate_hz", "count", "port", "ids", "names"]
+    assert specs[1].default == 50.0 and specs[1].info.value_range == (1.0, 1000.0)
+    assert specs[3].info.read_only
+    # A list default is copied per instance, never shared.
+    a, b = Spec(), Spec()
+    a.names.append("c")
+    assert b.names == ["a", "b"]
+
+
+def test_choices_and_non_finite_values_are_refused_with_the_accepted_values():
+    mode, rate = param_specs(Spec)[:2]
+    assert check_value(mode, "fast") is None
+    assert "fast, slow" in check_value(mode, "medium")
+    assert "finite" in check_value(rate, float("nan"))
+
+
+def test_bad_field_definitions_are_refused():
+    with pytest.raises(ValueError, match="array_type"):
+        param([], "no element type")
+    with pytest.raises(ValueError, match="low must not exceed high"):
+        param(1.0, "backwards", value_range=(2.0, 1.0))
+    with pytest.raises(TypeError, match="not a dataclass"):
+        param_specs(int)
+
+
+@pytest.fixture
+def ros_context():
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=97)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def make_node(context, overrides=()):
+    return Node("param_check", context=context, parameter_overrides=[Parameter(k, value=v) for k, v in overrides])
+
+
+def test_declared_defaults_descriptors_and_overrides(ros_context):
+    node = make_node(ros_context)
+    try:
+        params = declare_parameters(node, Spec, count=5)
+        assert params == Spec(count=5)
+        assert params.ids == []
+        described = node.describe_parameter("rate_hz")
+        assert described.floating_point_range[0].from_value == 1.0
+        assert node.describe_parameter("count").integer_range[0].to_value == 10
+        assert node.describe_parameter("port").read_only
+        assert "fast, slow" in node.describe_parameter("mode").description
+        # Read-only is enforced by ROS after declaration.
+        result = node.set_parameters([Parameter("port", value="/dev/ttyUSB0")])[0]
+        assert not result.successful
+    finally:
+        node.destroy_node()
+
+
+def test_values_given_at_start_are_checked(ros_context):
+    node = make_node(ros_context, [("ids", [1, 2]), ("mode", "slow")])
+    try:
+        params = declare_parameters(node, Spec)
+        assert params.ids == [1, 2] and params.mode == "slow"
+    finally:
+        node.destroy_node()
+    for bad, message in ((("mode", "medium"), "parameter mode"), (("ids", ["x"]), "parameter ids")):
+        node = make_node(ros_context, [bad])
+        try:
+            with pytest.raises(StartupError, match=message):
+                declare_parameters(node, Spec)
+        finally:
+            node.destroy_node()
+    node = make_node(ros_context, [("rate_hz", 5000.0)])
+    try:
+        with pytest.raises(ParameterException):
+            declare_parameters(node, Spec)
+    finally:
+        node.destroy_node()
