@@ -12,6 +12,7 @@ from rclpy.parameter import Parameter
 
 from bhr_driver.node_utils import StartupError, declare_parameters
 from bhr_driver.params import check_value, param, param_specs
+from bhr_ws.graph import DomainLease
 
 
 @dataclass(frozen=True)
@@ -53,10 +54,13 @@ def test_bad_field_definitions_are_refused():
 
 @pytest.fixture
 def ros_context():
+    # Its own leased domain on loopback (bhr_ws.testing sets the discovery range for this process).
+    lease = DomainLease()
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=97)
+    rclpy.init(context=context, domain_id=lease.domain_id)
     yield context
     rclpy.try_shutdown(context=context)
+    lease.release()
 
 
 def make_node(context, overrides=()):
