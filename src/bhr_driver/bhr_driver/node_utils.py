@@ -20,10 +20,12 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 
 from bhr_driver.params import ParamSpec, check_value, param_specs
 
-__all__ = ["StartupError", "declare_parameters", "descriptor", "run_node"]
+__all__ = ["PROGRESS_QOS", "ProgressReporter", "StartupError", "declare_parameters", "descriptor", "run_node"]
 
 T = TypeVar("T")
 
@@ -48,6 +50,32 @@ def descriptor(
     if int_range is not None:
         result.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
     return result
+
+
+#: A node's milestones (``~/progress``): reliable and latched, so a late subscriber still gets the last few.
+PROGRESS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+class ProgressReporter:
+    """A node's milestones (``trial 3/20``, ``pose 5/30, ETA 40 s``), logged and published on ``~/progress``.
+
+    Whoever launched the node (the demo, a test) follows it by subscribing to ``/<node>/progress``
+    (std_msgs/String, :data:`PROGRESS_QOS`) instead of parsing its log.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._pub = node.create_publisher(String, "~/progress", PROGRESS_QOS)
+
+    def __call__(self, text: str) -> None:
+        """Log ``text`` at info level and publish it."""
+        self._node.get_logger().info(text)
+        self._pub.publish(String(data=text))
 
 
 def _descriptor_of(spec: ParamSpec) -> ParameterDescriptor:

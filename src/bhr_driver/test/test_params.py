@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import pytest
 import rclpy
 from rclpy.exceptions import ParameterException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
-from bhr_driver.node_utils import StartupError, declare_parameters
+from bhr_driver.node_utils import PROGRESS_QOS, ProgressReporter, StartupError, declare_parameters
 from bhr_driver.params import check_value, param, param_specs
 from bhr_ws.graph import DomainLease
 
@@ -104,4 +107,26 @@ def test_values_given_at_start_are_checked(ros_context):
         with pytest.raises(ParameterException):
             declare_parameters(node, Spec)
     finally:
+        node.destroy_node()
+
+
+def test_progress_is_logged_and_published_latched(ros_context):
+    node = make_node(ros_context)
+    listener = Node("progress_listener", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        say = ProgressReporter(node)
+        say("trial 1/20")
+        say("trial 2/20")
+        got = []
+        # Subscribed after both were published: the latched history still delivers them.
+        listener.create_subscription(String, "/param_check/progress", lambda m: got.append(m.data), PROGRESS_QOS)
+        executor.add_node(listener)
+        deadline = time.monotonic() + 20.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert got == ["trial 1/20", "trial 2/20"]
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
         node.destroy_node()
