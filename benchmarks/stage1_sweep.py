@@ -4,10 +4,10 @@ success rate over many seeds, each measured in the same run.
 Prints:
 - the two babbling data sets (``study`` and ``independent`` design, default wiring, rendered camera and the
   RANSAC egomotion unless ``--estimator truth``) and what making them cost;
-- SOM: ``bhr_learning.som.train_som`` (batch map, the 50 restarts in one call) next to MiniSom on the same
+- SOM: ``bhr_learning.stage1.som.train_som`` (batch map, the 50 restarts in one call) next to MiniSom on the same
   data, grid and epochs (one restart, its online rule); seconds per trained map, the ratio, and both
   quantisation errors;
-- LVQ: ``bhr_learning.lvq.train_lvq1`` (50 restarts in one batch) next to the plain per-sample numpy
+- LVQ: ``bhr_learning.stage1.lvq.train_lvq1`` (50 restarts in one batch) next to the plain per-sample numpy
   reference (``lvq1_reference``); seconds per trained network and the ratio;
 - the whole Figure-34 sweep (SOM, LVQ, LVQS x 5 grids x 50 restarts x 2 data sets, 100 epochs) wall time,
   with its table of mean scores beside the study's claim, and where the figures went;
@@ -37,17 +37,18 @@ from pathlib import Path
 import numpy as np
 
 from bhr_driver.sim.chain import sim_config_from_dict
-from bhr_learning.babbling import BabblingData, sim_world, simulate_babbling
-from bhr_learning.body_schema import score_against_truth
-from bhr_learning.lvq import lvq1_reference, train_lvq1
-from bhr_learning.som import quantisation_error, train_som
-from bhr_learning.stage1 import METHODS, learn_body_schema, run_sweep
-
-WIRINGS = ("default", "permuted", "mirrored")
+from bhr_learning.stage1.babbling import BabblingData
+from bhr_learning.stage1.body_schema import score_against_truth
+from bhr_learning.stage1.clustering import kmeans
+from bhr_learning.stage1.learn import METHODS, learn_body_schema
+from bhr_learning.stage1.lvq import lvq1_reference, train_lvq1
+from bhr_learning.stage1.som import quantisation_error, train_som
+from bhr_learning.stage1.sweep import run_sweep
+from bhr_ws.sim_world import WIRINGS, simulate_babbling, world_config
 
 
 def world(kind: str):
-    return sim_config_from_dict(sim_world(kind), kind)
+    return sim_config_from_dict(world_config(kind), kind)
 
 
 def save_data(path: Path, d: BabblingData) -> None:
@@ -184,8 +185,6 @@ def main() -> None:
     for grid in ((7, 7), (30, 30)) if not args.quick else ((7, 7),):
         bench_som(x_std, grid, epochs, restarts)
     print("LVQ next to the per-sample numpy reference:")
-    from bhr_learning.clustering import kmeans
-
     labels = kmeans(datasets["study"].fixation, 10, seed=0).labels
     for prototypes in (49, 900) if not args.quick else (49,):
         bench_lvq(x_std[:, :6], labels, prototypes, epochs=10 if not args.quick else 2, restarts=restarts)

@@ -77,7 +77,7 @@ def test_the_body_schema_matches_the_simulated_wiring(quick_run):
 
     run, _ = quick_run
     schema = read_body_schema(run / "body_schema.yaml")
-    assert sorted(sorted(int(m) for m in limb) for limb in schema["limbs"]) == [[1, 3, 5], [2, 4, 6]]
+    assert sorted(sorted(int(m) for m in limb) for limb in schema.limbs) == [[1, 3, 5], [2, 4, 6]]
     for figure in ("figure14", "figure28", "figure29", "figure32", "figure33", "figure34"):
         assert (run / "stage1_sweep" / f"{figure}.png").is_file(), figure
 
@@ -104,7 +104,7 @@ def test_the_learner_cli_learns_what_the_node_learned(quick_run, tmp_path):
     assert cli.returncode == 0, cli.stderr
     schemas = [read_body_schema(folder / "body_schema.yaml") for folder in (run, tmp_path)]
     for schema in schemas:
-        schema["evidence"].pop("seconds")  # the one entry that differs between identical runs
+        schema.evidence.pop("seconds")  # the one entry that differs between identical runs
     assert schemas[0] == schemas[1], "the learner node and the CLI learned different schemas from one bag and seed"
 
 

@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32
 
 from bhr_driver.robot_model import RobotDescription, find_config
-from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
+from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
 from bhr_ws.graph import find_executable
 from bhr_ws.pipeline import wait_exit
 
@@ -169,12 +169,12 @@ def learned_and_true_limbs(out: Path, sim_config: Path | None) -> tuple[list[lis
     """The limbs of body_schema.yaml (each motor 1..6 in exactly one) and the simulated world's arms."""
     from bhr_driver.sim.chain import load_sim_config
     from bhr_learning import stage1
-    from bhr_learning.babbling import truth_limbs_from_sim
+    from bhr_ws.sim_world import truth_limbs_from_sim
 
     schema = stage1.read_body_schema(out / "body_schema.yaml")
-    found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
+    found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
     assert sorted(m for limb in found for m in limb) == [1, 2, 3, 4, 5, 6], found
-    assert schema["readout"] == "curvature"  # the independent design makes the sign-free readout applicable
+    assert schema.readout == "curvature"  # the independent design makes the sign-free readout applicable
     truth, _ = truth_limbs_from_sim(load_sim_config(str(sim_config) if sim_config else None), ROBOT)
     return found, sorted(sorted(limb) for limb in truth)
 

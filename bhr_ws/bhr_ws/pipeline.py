@@ -386,8 +386,8 @@ def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
     from bhr_learning.stage1 import read_body_schema
 
     schema = read_body_schema(run / "body_schema.yaml")
-    found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
-    out: dict[str, Any] = {"limbs": found, "readout": schema.get("readout")}
+    found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
+    out: dict[str, Any] = {"limbs": found, "readout": schema.readout}
     truth = simulated_truth() if options.sim else None
     if truth is not None:
         out["truth_limbs"] = truth
@@ -398,7 +398,7 @@ def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
 def simulated_truth() -> list[list[int]]:
     from bhr_driver.robot_model import RobotDescription
     from bhr_driver.sim.chain import load_sim_config
-    from bhr_learning.babbling import truth_limbs_from_sim
+    from bhr_ws.sim_world import truth_limbs_from_sim
 
     truth, _ = truth_limbs_from_sim(load_sim_config(None), RobotDescription.load())
     return sorted(sorted(limb) for limb in truth)
@@ -406,9 +406,9 @@ def simulated_truth() -> list[list[int]]:
 
 def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: Say) -> dict[str, Any]:
     """The study's Figure-34 sweep (and Figures 14, 28, 29, 32, 33, Tables 1-2) on the recorded sessions."""
-    from bhr_learning.babbling import BabblingData
     from bhr_learning.learner_node import TrainingOptions, load_babbling_rows
     from bhr_learning.stage1 import run_sweep
+    from bhr_learning.stage1.babbling import BabblingData
 
     plan = options.plan
     truth = simulated_truth() if options.sim else None

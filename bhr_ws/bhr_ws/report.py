@@ -53,7 +53,7 @@ from urllib.parse import quote
 import yaml
 
 from bhr_imitation import imitation as _imitation
-from bhr_learning import stage1 as _stage1
+from bhr_learning.stage1 import sweep as _stage1
 
 __all__ = [
     "CHANCE",
@@ -394,7 +394,7 @@ def _truth(run: _Run, summary: dict[str, Any] | None) -> tuple[list[list[int]] |
         description = RobotDescription.load()
         if robot == "sim":
             from bhr_driver.sim.chain import load_sim_config
-            from bhr_learning.babbling import truth_limbs_from_sim
+            from bhr_ws.sim_world import truth_limbs_from_sim
 
             limbs, _ = truth_limbs_from_sim(load_sim_config(), description)
             return _normal_limbs(limbs), "the packaged simulated world (config/sim_robot.yaml)"

@@ -20,7 +20,7 @@ setup(
         # Executables are added here as the package's nodes land (see DESIGN.md section 3).
         "console_scripts": [
             "recorder = bhr_learning.recorder_node:main",
-            "babbler = bhr_learning.babbler_node:main",
+            "babbler = bhr_learning.stage1.babbler_node:main",
             "learner = bhr_learning.learner_node:main",
             "explorer = bhr_learning.explorer_node:main",
         ],

@@ -318,10 +318,10 @@ def read_limbs(
         except ValueError as exc:
             raise ImitationError(str(exc)) from None
         by_id = {j.servo_id: j.name for j in robot.joints}
-        unknown = sorted({m for limb in schema["limbs"] for m in limb if m not in by_id})
+        unknown = sorted({m for limb in schema.limbs for m in limb if m not in by_id})
         if unknown:
             raise ImitationError(f"{path}: motor id(s) {unknown} are not in the robot description")
-        named = [[by_id[m] for m in limb] for limb in schema["limbs"]]
+        named = [[by_id[m] for m in limb] for limb in schema.limbs]
         source = f"{BODY_SCHEMA_FILE} (stage 1)"
     else:
         named = [list(arm.joints) for arm in robot.arms.values()]

@@ -1,12 +1,20 @@
-"""Babbling references (hand-checkable properties) and the offline simulated babbling session."""
+"""Babbling references (hand-checkable properties) and the session player on a hand-driven clock."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bhr_driver.sim.chain import sim_config_from_dict
-from bhr_learning.babbling import DESIGNS, BabblingData, babbling_references, sim_world, simulate_babbling
+from bhr_driver.robot_model import RobotDescription
+from bhr_learning.stage1.babbling import (
+    DESIGNS,
+    END_OF_BABBLING,
+    BabblingPlan,
+    BabblingRun,
+    babbling_joints,
+    babbling_references,
+    plan_babbling,
+)
 
 Q0 = np.array([0.0, 0.1, -0.2, 0.0, 0.3, 0.0])
 
@@ -73,47 +81,92 @@ def test_bad_reference_arguments_are_named(kwargs, match):
         babbling_references(np.zeros(6), **kwargs)
 
 
-def _world(kind: str):
-    return sim_config_from_dict(sim_world(kind), kind)
+# -- the session player -------------------------------------------------------------------------
+MS = 1_000_000
 
 
-def test_simulated_session_is_deterministic_and_reports_the_worlds_truth():
-    a = simulate_babbling(seed=2, trials=2, steps=12, estimator="truth", sim_config=_world("permuted"))
-    b = simulate_babbling(seed=2, trials=2, steps=12, estimator="truth", sim_config=_world("permuted"))
-    np.testing.assert_array_equal(a.X, b.X)
-    assert a.X.shape == (24, 8) and list(a.trial) == [0] * 12 + [1] * 12
-    assert a.motor_ids == [1, 2, 3, 4, 5, 6]
-    assert a.truth_limbs == [[3, 4, 6], [1, 2, 5]]
-    assert isinstance(a, BabblingData)
-    # The readings (the driver's ticks, 0.29 degrees each) follow the references one step later.
-    np.testing.assert_allclose(a.joints[1:12], a.references[0:11], atol=0.006)
-
-
-def test_coarse_physics_step_gives_the_same_readings():
-    fine = simulate_babbling(seed=0, trials=1, steps=20, estimator="truth", physics_step_s=None)
-    coarse = simulate_babbling(seed=0, trials=1, steps=20, estimator="truth", physics_step_s=0.025)
-    np.testing.assert_allclose(coarse.X, fine.X, atol=1e-9)
-
-
-def test_a_mirrored_servo_reads_the_opposite_of_its_physical_angle():
-    normal = simulate_babbling(seed=1, trials=1, steps=15, estimator="truth", truth_noise_px=0.0)
-    mirrored = simulate_babbling(
-        seed=1, trials=1, steps=15, estimator="truth", truth_noise_px=0.0, sim_config=_world("mirrored")
+def _plan(trials: int = 2, steps: int = 5):
+    names = ("a", "b")
+    limits = np.array([[-1.0, 1.0], [-1.0, 1.0]])
+    return plan_babbling(
+        names,
+        np.zeros(2),
+        limits,
+        design="study",
+        amplitude=0.1,
+        trials=trials,
+        steps=steps,
+        period_s=0.1,
+        seed=0,
+        max_speed_rad_s=10.0,
     )
-    assert mirrored.mirrored_truth == [2, 4, 6]
-    # Same commands, so the mirrored left arm physically moves the other way and the view differs.
-    np.testing.assert_allclose(mirrored.joints, normal.joints, atol=1e-9)
-    assert np.abs(mirrored.fixation - normal.fixation).max() > 1.0
 
 
-def test_rendered_session_tracks_the_true_fixation():
-    d = simulate_babbling(seed=0, trials=1, steps=25, estimator="ransac")
-    assert d.info["egomotion"]["skipped"] == 0
-    assert np.abs(d.fixation - d.fixation_truth).max() < 2.0
-    assert np.abs(d.fixation_truth).max() > 3.0  # the view really moved
-    assert d.step_transforms.shape == (25, 3, 3)
+def test_the_player_sends_every_row_on_time_and_marks_the_trials():
+    plan = _plan()
+    wall = iter(np.arange(0.0, 100.0, 0.5))
+    run = BabblingRun(plan, begin_ns=1000 * MS, wall=lambda: next(wall))
+    assert run.tick(999 * MS).row is None  # still settling
+    sent, markers, milestones = [], [], []
+    t = 1000 * MS
+    while not run.finished:
+        tick = run.tick(t)
+        if tick.row is not None:
+            sent.append(tick.row)
+        if tick.marker is not None:
+            markers.append(tick.marker)
+        if tick.milestone is not None:
+            milestones.append(tick.milestone)
+        t += 25 * MS  # four ticks per 100 ms period
+    assert sent == list(range(len(plan))) and run.skipped == 0
+    assert markers == [0, 1, END_OF_BABBLING]
+    assert milestones[0] == "trial 1/2" and milestones[1].startswith("trial 2/2, ETA ")
+    # The references end at the initial pose, so there is no ramp back: the last trial ends at the finish.
+    assert len(milestones) == 3 and milestones[2].startswith("back at the initial pose after ")
+    assert run.tick(t).row is None
 
 
-def test_unknown_estimator_is_named():
-    with pytest.raises(ValueError, match="unknown estimator 'flow'; valid: ransac"):
-        simulate_babbling(estimator="flow")
+def test_a_ramp_back_ends_the_last_trial_and_says_babbling_is_done():
+    plan = _plan(trials=1, steps=3)
+    ramped = BabblingPlan(
+        plan.joint_names,
+        np.vstack([plan.positions, [[0.05, 0.05], [0.0, 0.0]]]),
+        np.concatenate([plan.trial, [END_OF_BABBLING, END_OF_BABBLING]]),
+        plan.period_s,
+        plan.initial,
+    )
+    run = BabblingRun(ramped, begin_ns=0)
+    ticks = [run.tick(k * 100 * MS) for k in range(len(ramped) + 1)]
+    assert [t.marker for t in ticks] == [0, None, None, END_OF_BABBLING, None, None]
+    assert ticks[3].milestone == "babbling done; returning to the initial pose (2 steps)"
+    assert ticks[-1].finished and ticks[-1].marker is None
+
+
+def test_a_late_tick_skips_rows_instead_of_stretching_the_schedule():
+    plan = _plan()
+    run = BabblingRun(plan, begin_ns=0)
+    assert run.tick(0).row == 0
+    assert run.tick(350 * MS).row == 3
+    assert run.skipped == 2
+    tick = run.tick(100_000 * MS)
+    assert tick.finished and "2 step(s) skipped" in tick.milestone
+
+
+def test_a_plan_that_ends_inside_a_trial_ends_it_when_finishing():
+    plan = _plan(trials=1, steps=3)
+    run = BabblingRun(plan, begin_ns=0)
+    rows = [run.tick(k * 100 * MS).row for k in range(len(plan))]
+    assert rows == list(range(len(plan)))
+    end = run.tick(len(plan) * 100 * MS)
+    assert end.finished and end.marker == (END_OF_BABBLING if plan.trial[-1] >= 0 else None)
+
+
+def test_babbling_joints_default_to_every_joint_by_servo_id_and_name_the_unknown():
+    robot = RobotDescription.load()
+    names, limits = babbling_joints([""], robot)
+    assert names == tuple(j.name for j in sorted(robot.joints, key=lambda j: j.servo_id))
+    assert limits.shape == (len(names), 2) and np.all(limits[:, 0] < limits[:, 1])
+    with pytest.raises(ValueError, match="unknown joint\\(s\\) tail"):
+        babbling_joints(["r_elbow", "tail"], robot)
+    with pytest.raises(ValueError, match="listed twice"):
+        babbling_joints(["r_elbow", "r_elbow"], robot)

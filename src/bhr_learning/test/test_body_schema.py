@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bhr_learning.babbling import babbling_references
-from bhr_learning.body_schema import (
+from bhr_learning.stage1.babbling import babbling_references
+from bhr_learning.stage1.body_schema import (
     best_partners,
     cosine_similarity,
     group_limbs,

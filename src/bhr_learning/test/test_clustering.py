@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import silhouette_samples as sk_silhouette_samples
 
-from bhr_learning.clustering import (
+from bhr_learning.stage1.clustering import (
     choose_k,
     kmeans,
     silhouette_curve,

@@ -1,6 +1,6 @@
 """The learner's command line and the babbler's plan, ROS-free: hand-checkable pieces, then stage 1 end to end.
 
-Stage 1 data come from :func:`bhr_learning.babbling.simulate_babbling` (the simulated chain and crawl camera,
+Stage 1 data come from :func:`bhr_ws.sim_world.simulate_babbling` (the simulated chain and crawl camera,
 offline), written into a real rosbag2 bag the way the recorder writes a live session: ``joint_states`` and
 ``egomotion/fixation`` with header stamps, ``babble/trial`` markers at the trial starts and -1 at the end.
 """
@@ -18,10 +18,10 @@ import pytest
 import yaml
 from rosbags.typesys import Stores, get_typestore
 
-from bhr_learning import babbling
-from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, plan_babbling, ramp
 from bhr_learning.bags import BagWriter, topic_spec
 from bhr_learning.learner_node import DATA_FILE, SCHEMA_FILE, Progress, cli
+from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, BabblingData, plan_babbling, ramp
+from bhr_ws.sim_world import simulate_babbling
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T = TS.types
@@ -108,7 +108,7 @@ def _ser(msg, msgtype: str) -> bytes:
     return bytes(TS.serialize_cdr(msg, msgtype))
 
 
-def write_babbling_bag(path, data: babbling.BabblingData, *, fixation: bool = True, start_ns: int = 100 * SEC):
+def write_babbling_bag(path, data: BabblingData, *, fixation: bool = True, start_ns: int = 100 * SEC):
     """A bag as the recorder writes a babbling session: one row per step, trial markers, -1 at the end."""
     writer = BagWriter(path)
     ids = {}
@@ -158,9 +158,9 @@ def write_babbling_bag(path, data: babbling.BabblingData, *, fixation: bool = Tr
 
 
 @pytest.fixture(scope="module")
-def session() -> babbling.BabblingData:
+def session() -> BabblingData:
     # The fast stand-in for the camera (geometric fixation + 0.5 px random walk), short but separable babbling.
-    return babbling.simulate_babbling(design="independent", trials=8, steps=40, estimator="truth", seed=1)
+    return simulate_babbling(design="independent", trials=8, steps=40, estimator="truth", seed=1)
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +182,7 @@ def test_stage1_cli_writes_the_body_schema_and_the_data_matrix(learned, session)
     _, out, printed = learned
     assert "[learner] stage 1: 320 rows from 8 trials" in printed
     assert "Body schema: 2 limb(s)" in printed
-    limbs = [sorted(limb) for limb in stage1.read_body_schema(out / SCHEMA_FILE)["limbs"]]
+    limbs = [sorted(limb) for limb in stage1.read_body_schema(out / SCHEMA_FILE).limbs]
     assert sorted(limbs) == sorted(map(sorted, session.truth_limbs))
     # The data matrix is the session itself (the rest rows after the -1 marker were dropped).
     table = np.loadtxt(out / DATA_FILE, delimiter=",", comments="#", ndmin=2, dtype=str)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bhr_learning.lvq import allocate_prototypes, lvq1_reference, predict, train_lvq1
+from bhr_learning.stage1.lvq import allocate_prototypes, lvq1_reference, predict, train_lvq1
 
 
 def two_classes(seed=0, n=60):

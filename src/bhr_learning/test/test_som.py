@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from minisom import MiniSom
 
-from bhr_learning.som import grid_coordinates, quantisation_error, train_som
+from bhr_learning.stage1.som import grid_coordinates, quantisation_error, train_som
 
 
 def clusters(seed=0, n=100):

@@ -15,16 +15,24 @@ import pytest
 import yaml
 
 from bhr_driver.sim.chain import sim_config_from_dict
-from bhr_learning.babbling import sim_world, simulate_babbling
-from bhr_learning.body_schema import score_against_truth
-from bhr_learning.stage1 import learn_body_schema, read_body_schema, run_sweep, write_body_schema
+from bhr_learning.stage1 import (
+    BODY_SCHEMA_VERSION,
+    learn_body_schema,
+    read_body_schema,
+    read_sweep_summary,
+    run_sweep,
+    write_body_schema,
+)
+from bhr_learning.stage1.body_schema import score_against_truth
+from bhr_learning.stage1.sweep import SWEEP_SUMMARY_VERSION
+from bhr_ws.sim_world import simulate_babbling, world_config
 
 FAST = {"restarts": 2, "epochs": 5, "ks": range(2, 8)}
 
 
 def world(kind: str, tmp_path=None):
     """The simulated world: default wiring, left arm = ids 1, 2, 5, or the left arm's servos mirrored."""
-    data = sim_world(kind)
+    data = world_config(kind)
     if tmp_path is not None:
         path = tmp_path / f"sim_{kind}.yaml"
         path.write_text(yaml.safe_dump(data))
@@ -86,9 +94,15 @@ def test_learning_is_deterministic_and_the_yaml_round_trips(sessions, tmp_path):
     text = path.read_text()
     assert text.startswith("# Body schema")
     back = read_body_schema(path)
-    assert back["limbs"] == a.limbs and back["readout"] == a.readout
-    assert back["evidence"]["readout"]["chosen"] == a.readout
-    assert back["evidence"]["clustering"]["k_silhouette"] == a.evidence["clustering"]["k_silhouette"]
+    assert back.limbs == a.limbs and back.readout == a.readout
+    assert back.evidence["readout"]["chosen"] == a.readout
+    assert back.evidence["clustering"]["k_silhouette"] == a.evidence["clustering"]["k_silhouette"]
+    assert back.version == BODY_SCHEMA_VERSION and yaml.safe_load(text)["version"] == BODY_SCHEMA_VERSION
+    assert back.motor_ids == a.motor_ids
+    # Rewriting what was read gives the same file.
+    again = tmp_path / "again.yaml"
+    back.write(again)
+    assert again.read_text() == text
 
 
 def test_bad_inputs_are_named(tmp_path):
@@ -99,6 +113,12 @@ def test_bad_inputs_are_named(tmp_path):
     (tmp_path / "x.yaml").write_text("limbs: []\n")
     with pytest.raises(ValueError, match="key 'body_schema'"):
         read_body_schema(tmp_path / "x.yaml")
+    (tmp_path / "new.yaml").write_text("version: 99\nbody_schema: {limbs: []}\n")
+    with pytest.raises(ValueError, match="version 99"):
+        read_body_schema(tmp_path / "new.yaml")
+    (tmp_path / "sweep.json").write_text('{"version": 1, "study": {}}')
+    with pytest.raises(ValueError, match="expected keys chance"):
+        read_sweep_summary(tmp_path / "sweep.json")
 
 
 def test_a_small_sweep_writes_every_figure_and_table(sessions, tmp_path):
@@ -122,6 +142,11 @@ def test_a_small_sweep_writes_every_figure_and_table(sessions, tmp_path):
         assert (out / f"table1_som_{name}.csv").exists() and (out / f"table2_lvqs_{name}.csv").exists()
     saved = json.loads((out / "summary.json").read_text())
     assert saved["study"]["silhouette_k"] == 10
+    assert saved["version"] == SWEEP_SUMMARY_VERSION
+    typed = read_sweep_summary(out / "summary.json")
+    assert typed.restarts == 2 and typed.grids == [[3, 3], [4, 4]] and set(typed.datasets) == {"study", "independent"}
+    assert typed.datasets["independent"].body_schema == saved["datasets"]["independent"]["body_schema"]
+    assert typed.to_dict() == saved
     ind = saved["datasets"]["independent"]
     assert ind["body_schema"]["score"] == 1.0
     assert 0.0 <= summary["datasets"]["study"]["figure34"]["LVQ"]["3x3"]["mean"] <= 1.0

@@ -3,7 +3,7 @@
 The study clusters the babbling session's fixation points with k-means, chooses k by the mean silhouette
 score over a range (it found k = 10, score 0.386), and cross-checks the count with the singular values of the
 similarity matrix ``s(i, j) = exp(-d(i, j)^2 / 2)``. The k-means classes are the LVQ's targets
-(:mod:`bhr_learning.lvq`). Plain numpy, seeded; the silhouette matches scikit-learn's (tested).
+(:mod:`bhr_learning.stage1.lvq`). Plain numpy, seeded; the silhouette matches scikit-learn's (tested).
 
 Distance scaling of the similarity matrix: the points are standardised first (each coordinate to zero mean
 and unit variance), so ``d`` is in standard deviations of the fixation cloud and the kernel's width is one

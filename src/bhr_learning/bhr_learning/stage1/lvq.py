@@ -3,7 +3,7 @@
 The study trains LVQ networks on the joint columns of the babbling data, with the k-means classes of the
 fixation points as targets (LVQ: k drawn at random in 5..15; LVQS: the k of the best silhouette), then reads
 the arms from the correlation of the trained prototypes' joint columns, as for the SOM
-(:mod:`bhr_learning.body_schema`). A "grid" of ``rows x cols`` is just the number of prototypes here.
+(:mod:`bhr_learning.stage1.body_schema`). A "grid" of ``rows x cols`` is just the number of prototypes here.
 
 LVQ1 (Kohonen): for each sample ``x`` with class ``y``, the nearest prototype ``w_c`` moves towards ``x`` if
 its class is ``y`` and away otherwise, ``w_c += +/- rate (x - w_c)``; the rate is constant (the study: 0.01,

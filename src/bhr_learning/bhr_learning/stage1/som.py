@@ -1,7 +1,7 @@
 """Self-organising maps for stage 1: a rectangular Kohonen map trained on the babbling rows ``[q, x, y]``.
 
 The study trains a SOM on all eight columns of the babbling data and reads the arms from the correlation of
-the trained weight vectors' joint columns (:mod:`bhr_learning.body_schema`). Its sweep needs 50 restarts per
+the trained weight vectors' joint columns (:mod:`bhr_learning.stage1.body_schema`). Its sweep needs 50 restarts per
 grid, so :func:`train_som` trains a set of restarts in one call: arrays of shape ``(restarts, units, d)``,
 one independent map per restart (its own initialisation and sample order), the same maps as training them
 one by one (tested).

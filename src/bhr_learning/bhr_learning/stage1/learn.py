@@ -1,0 +1,496 @@
+"""Stage 1 learning: from one babbling session to a body schema, and ``body_schema.yaml`` (ROS-free).
+
+:func:`learn_body_schema` is what the robot does with its own babbling data (the ``learner`` node and CLI
+call it): cluster the fixation points, train the study's networks (SOM, LVQ, LVQS), compute every readout of
+:mod:`bhr_learning.stage1.body_schema` and keep the limbs of the readout the evidence supports.
+:class:`BodySchema` is the file stage 1 hands on (:func:`write_body_schema`, :func:`read_body_schema`).
+See docs/design.md, "Stage 1"; the measurements are in docs/findings.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from bhr_learning.stage1.body_schema import (
+    best_partners,
+    cosine_similarity,
+    group_limbs,
+    limbs_from_best_partners,
+    network_effects,
+    quadratic_effects,
+    regression_effects,
+    weight_correlation,
+)
+from bhr_learning.stage1.clustering import choose_k, kmeans, silhouette_curve, singular_value_estimate
+from bhr_learning.stage1.lvq import train_lvq1
+from bhr_learning.stage1.som import train_som
+
+__all__ = [
+    "AUTO_READOUTS",
+    "BODY_SCHEMA_VERSION",
+    "METHODS",
+    "BodySchema",
+    "Stage1Result",
+    "learn_body_schema",
+    "read_body_schema",
+    "write_body_schema",
+]
+
+#: The study's networks, in the order the sweep reports them.
+METHODS = ("SOM", "LVQ", "LVQS")
+#: Readouts ``learn_body_schema`` accepts.
+AUTO_READOUTS = ("auto", "curvature", "effects", "study")
+#: Layout version of ``body_schema.yaml`` (files written before the field existed have this layout too).
+BODY_SCHEMA_VERSION = 1
+_CURVATURE_MIN_IDENTIFIABLE = 0.5
+
+Progress = Callable[[str], None]
+
+
+def say(progress: Progress | None, message: str) -> None:
+    """Pass ``message`` to ``progress`` when there is one."""
+    if progress is not None:
+        progress(message)
+
+
+def standardise(x: np.ndarray) -> np.ndarray:
+    """Columns to zero mean and unit variance (constant columns only centred)."""
+    sd = x.std(0)
+    return (x - x.mean(0)) / np.where(sd > 0, sd, 1.0)
+
+
+def plain_numbers(a: Any, digits: int = 4) -> Any:
+    """Plain, rounded Python numbers (for YAML / JSON)."""
+    if isinstance(a, np.ndarray):
+        return plain_numbers(a.tolist(), digits)
+    if isinstance(a, list | tuple):
+        return [plain_numbers(v, digits) for v in a]
+    if isinstance(a, dict):
+        return {str(k): plain_numbers(v, digits) for k, v in a.items()}
+    if isinstance(a, np.integer | int) and not isinstance(a, bool):
+        return int(a)
+    if isinstance(a, np.floating | float):
+        v = float(a)
+        return round(v, digits) if math.isfinite(v) else None
+    if isinstance(a, np.bool_):
+        return bool(a)
+    return a
+
+
+@dataclass
+class Stage1Result:
+    """What stage 1 learned from one babbling session.
+
+    Attributes
+    ----------
+    limbs : list of list of int
+        Motor ids of each limb found (each sorted; limbs ordered by their smallest id).
+    readout : str
+        The readout the limbs come from (``curvature``, ``effects`` or ``study``).
+    motor_ids : list of int
+        The joint columns' motor ids.
+    evidence : dict
+        Everything the decision rests on: the silhouette curve and chosen k, the singular values, each
+        readout's matrix, limbs and separation, the study's correlation matrices per method, why this
+        readout was chosen, and warnings.
+    """
+
+    limbs: list[list[int]]
+    readout: str
+    motor_ids: list[int]
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+    def body_schema(self) -> BodySchema:
+        """What ``body_schema.yaml`` holds of this result (the evidence as plain, rounded numbers)."""
+        return BodySchema(
+            limbs=[[int(m) for m in limb] for limb in self.limbs],
+            readout=self.readout,
+            motor_ids=[int(m) for m in self.motor_ids],
+            evidence=plain_numbers(self.evidence),
+        )
+
+
+@dataclass
+class BodySchema:
+    """``body_schema.yaml``, the file stage 1 hands on: which motors form which limb, with the evidence.
+
+    Attributes
+    ----------
+    limbs : list of list of int
+        Motor ids of each limb (in the file: ``limb_1``, ``limb_2``, ... in this order).
+    readout : str or None
+        The readout the limbs come from (``curvature``, ``effects`` or ``study``; None if the file has none).
+    motor_ids : list of int
+        The joint columns' motor ids: the row and column order of the evidence's matrices.
+    evidence : dict
+        What the decision rests on (see :class:`Stage1Result`), as plain numbers.
+    version : int
+        The file's layout version (:data:`BODY_SCHEMA_VERSION`).
+    """
+
+    limbs: list[list[int]]
+    readout: str | None
+    motor_ids: list[int]
+    evidence: dict[str, Any] = field(default_factory=dict)
+    version: int = BODY_SCHEMA_VERSION
+
+    def to_yaml_dict(self) -> dict[str, Any]:
+        """The file's content: the version, the limbs, then the evidence."""
+        return {
+            "version": int(self.version),
+            "body_schema": {
+                "limbs": [
+                    {"name": f"limb_{i + 1}", "motors": [int(m) for m in limb]} for i, limb in enumerate(self.limbs)
+                ],
+                "readout": self.readout,
+                "motor_ids": [int(m) for m in self.motor_ids],
+            },
+            "evidence": plain_numbers(self.evidence),
+        }
+
+    def write(self, path: str | Path) -> None:
+        """Write the file (human-readable YAML with a comment header); creates the folder."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        header = (
+            "# Body schema learned in stage 1 (motor babbling): which motors form which limb.\n"
+            "# body_schema.limbs come from the readout named in body_schema.readout; evidence holds the numbers\n"
+            "# the decision rests on (matrices are rows/columns in motor_ids order).\n"
+        )
+        text = yaml.safe_dump(self.to_yaml_dict(), sort_keys=False, default_flow_style=None, width=120)
+        p.write_text(header + text, encoding="utf-8")
+
+    @classmethod
+    def read(cls, path: str | Path) -> BodySchema:
+        """Read the file back.
+
+        Raises
+        ------
+        ValueError
+            If the file is not a body schema (naming what is missing) or has a newer layout version.
+        """
+        p = Path(path)
+        try:
+            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ValueError(f"{p}: cannot read the body schema ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{p}: not valid YAML ({exc})") from None
+        if not isinstance(data, dict) or not isinstance(data.get("body_schema"), dict):
+            raise ValueError(f"{p}: expected a mapping with key 'body_schema'")
+        version = data.get("version", BODY_SCHEMA_VERSION)
+        if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= BODY_SCHEMA_VERSION:
+            raise ValueError(f"{p}: body schema version {version!r}; this code reads versions 1..{BODY_SCHEMA_VERSION}")
+        schema = data["body_schema"]
+        limbs_raw = schema.get("limbs")
+        if not isinstance(limbs_raw, list) or not all(isinstance(li, dict) and "motors" in li for li in limbs_raw):
+            raise ValueError(f"{p}: body_schema.limbs must be a list of {{name, motors}} mappings")
+        return cls(
+            limbs=[[int(m) for m in li["motors"]] for li in limbs_raw],
+            readout=schema.get("readout"),
+            motor_ids=[int(m) for m in schema.get("motor_ids", [])],
+            evidence=data.get("evidence", {}),
+            version=version,
+        )
+
+
+def fixation_classes(fix: np.ndarray, ks: Sequence[int], seed: int, k_max_sv: int) -> dict[str, Any]:
+    """The silhouette curve over ``ks``, its k, and the similarity matrix's singular values and their k."""
+    curve = silhouette_curve(fix, list(ks), seed=seed)
+    k = choose_k(curve)
+    values, k_sv = singular_value_estimate(fix, k_max=k_max_sv)
+    return {"silhouette_curve": curve, "k": k, "silhouette": curve[k], "singular_values": values, "k_sv": k_sv}
+
+
+def _lvq_targets(fix: np.ndarray, ks: Sequence[int], seed: int) -> tuple[np.ndarray, list[int]]:
+    """k-means targets per restart: ``(R, N)`` labels for the listed k (cached per k)."""
+    cache: dict[int, np.ndarray] = {}
+    for k in set(ks):
+        cache[k] = kmeans(fix, k, seed=seed).labels
+    return np.stack([cache[k] for k in ks]), list(ks)
+
+
+def study_networks(
+    x_std: np.ndarray,
+    fix: np.ndarray,
+    n_joints: int,
+    *,
+    grid: tuple[int, int],
+    epochs: int,
+    restarts: int,
+    k_silhouette: int,
+    seed: int,
+    rate: float,
+    methods: Sequence[str] = METHODS,
+    lvq_dtype: type = np.float64,
+) -> dict[str, dict[str, Any]]:
+    """Train the study's networks on one data set; joint-column weights and what the readouts need."""
+    out: dict[str, dict[str, Any]] = {}
+    units = grid[0] * grid[1]
+    if "SOM" in methods:
+        som = train_som(x_std, grid, epochs=epochs, restarts=restarts, seed=seed)
+        out["SOM"] = {"weights": som.weights, "joints": som.weights[:, :, :n_joints], "qe": som.quantisation_error}
+    k_rng = np.random.default_rng([seed, 1234])
+    lvq_ks = [int(k) for k in k_rng.integers(5, 16, size=restarts)]
+    jobs = []
+    if "LVQ" in methods:
+        jobs.append(("LVQ", lvq_ks))
+    if "LVQS" in methods:
+        jobs.append(("LVQS", [k_silhouette] * restarts))
+    if jobs:
+        all_ks = [k for _, ks in jobs for k in ks]
+        targets, _ = _lvq_targets(fix, all_ks, seed)
+        # Both LVQ variants in one batch: the per-step cost is shared.
+        lvq = train_lvq1(
+            x_std[:, :n_joints],
+            targets,
+            max(units, max(all_ks)),
+            epochs=epochs,
+            rate=rate,
+            seed=seed + 1,
+            dtype=lvq_dtype,
+        )
+        start = 0
+        for name, ks in jobs:
+            sl = slice(start, start + len(ks))
+            start += len(ks)
+            out[name] = {
+                "joints": lvq.weights[sl],
+                "labels": lvq.labels[sl],
+                "targets": targets[sl],
+                "ks": ks,
+                "accuracy": lvq.accuracy[sl],
+                "diverged": lvq.diverged[sl],
+            }
+    return out
+
+
+def class_fixation(fix: np.ndarray, targets: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Each prototype's class's mean fixation point (what an LVQ prototype stands for in the view)."""
+    k = int(max(targets.max(), labels.max())) + 1
+    sums = np.zeros((k, fix.shape[1]))
+    np.add.at(sums, targets, fix)
+    counts = np.bincount(targets, minlength=k)[:, None]
+    means = sums / np.maximum(counts, 1)
+    return means[labels]
+
+
+def _consensus(limb_sets: list[list[list[int]]]) -> tuple[list[list[int]], float]:
+    """The most frequent grouping among restarts and its frequency."""
+    keys = [json.dumps(sorted(sorted(g) for g in limbs)) for limbs in limb_sets]
+    values, counts = np.unique(keys, return_counts=True)
+    best = int(np.argmax(counts))
+    return json.loads(values[best]), float(counts[best] / len(keys))
+
+
+def learn_body_schema(
+    X: np.ndarray,  # noqa: N803  (the study's name for the data matrix)
+    trial: np.ndarray,
+    motor_ids: Sequence[int],
+    *,
+    seed: int = 0,
+    readout: str = "auto",
+    progress: Progress | None = None,
+    view_extra: np.ndarray | None = None,
+    grid: tuple[int, int] = (7, 7),
+    epochs: int = 100,
+    restarts: int = 10,
+    ks: Sequence[int] = range(2, 26),
+    lvq_rate: float = 0.01,
+    n_limbs: int | None = None,
+) -> Stage1Result:
+    """Learn which motors form which limb from one babbling session (the robot's own stage 1).
+
+    Parameters
+    ----------
+    X : numpy.ndarray
+        ``(N, n + 2)`` rows ``[q1..qn, x, y]``: joint readings (rad) and fixation points (px).
+    trial : numpy.ndarray
+        ``(N,)`` trial id of each row.
+    motor_ids : sequence of int
+        Motor id of each joint column (labels only).
+    seed : int
+        Seeds k-means, the networks and the LVQ's random k.
+    readout : str
+        ``auto`` (see the notes), or force ``curvature``, ``effects`` or ``study`` (the study's
+        readout of the LVQS network).
+    progress : callable, optional
+        Called with a short message at each stage.
+    view_extra : numpy.ndarray, optional
+        ``(N,)`` or ``(N, m)`` more view features for the ``effects`` and ``curvature`` readouts, e.g. the
+        accumulated image rotation of the egomotion (the full egomotion, not only the fixation shift).
+    grid, epochs, restarts, lvq_rate
+        The study's networks: grid (the study's LVQS example: 7 x 7), epochs (100), restarts per method,
+        LVQ rate (0.01).
+    ks : sequence of int
+        k range of the silhouette curve (the study's Figure 29).
+    n_limbs : int, optional
+        Force the number of limbs (default: from the data, see :func:`~bhr_learning.stage1.body_schema.group_limbs`).
+
+    Returns
+    -------
+    Stage1Result
+
+    Raises
+    ------
+    ValueError
+        For malformed data or an unknown readout (listing the valid ones).
+
+    Notes
+    -----
+    Which readout writes the body schema with ``readout="auto"``:
+
+    - ``curvature`` when the babbling separates the joints' squares (``curvature_identifiable >= 0.5``, the
+      ``independent`` design): it is sign-free, so it holds for any wiring *and* mounting.
+    - otherwise ``effects`` (the study's babbling): each joint's linear effect on the view (fixation x, y
+      and, when given, the image rotation), grouped by signed cosine. It needs the arms' servos to share a
+      sign convention; with a mirrored arm no linear readout can separate the shoulder rolls (each acts on
+      the view through the torso's yaw alone, so their effects are parallel), and ``evidence['warnings']``
+      says so.
+    - never the study's correlation readout: with the study's babbling every trial moves all joints with
+      the same waveform, so the weight vectors' joint correlations copy the random sign products of the
+      babbling schedule (``evidence['study'][method]['agreement_with_schedule']`` measures this on the
+      robot's own data). It is computed and reported every time, exactly as the study describes.
+    """
+    if readout not in AUTO_READOUTS:
+        raise ValueError(f"unknown readout {readout!r}; valid: {', '.join(AUTO_READOUTS)}")
+    x = np.asarray(X, dtype=float)
+    ids = [int(m) for m in motor_ids]
+    n = len(ids)
+    trial = np.asarray(trial).reshape(-1)
+    if x.ndim != 2 or x.shape[1] != n + 2:
+        raise ValueError(f"X: expected (N, {n + 2}) rows [q1..q{n}, x, y] for motor ids {ids}, got {x.shape}")
+    if trial.shape != (len(x),):
+        raise ValueError(f"trial: expected {len(x)} trial ids, got {trial.shape}")
+    if len(x) < 50 or not np.all(np.isfinite(x)):
+        raise ValueError(f"X: expected at least 50 finite rows, got {len(x)} rows (finite: {np.isfinite(x).all()})")
+    q, fix = x[:, :n], x[:, n:]
+    started = time.perf_counter()
+    say(progress, f"clustering {len(x)} fixation points (k = {min(ks)}..{max(ks)})")
+    classes = fixation_classes(fix, ks, seed, k_max_sv=max(ks))
+    say(progress, f"silhouette k = {classes['k']} ({classes['silhouette']:.3f}); training SOM, LVQ, LVQS {grid}")
+    x_std = standardise(x)
+    nets = study_networks(
+        x_std,
+        fix,
+        n,
+        grid=tuple(grid),
+        epochs=epochs,
+        restarts=restarts,
+        k_silhouette=classes["k"],
+        seed=seed,
+        rate=lvq_rate,
+    )
+    schedule = weight_correlation(q)
+    schedule_partner = best_partners(schedule)
+    study: dict[str, Any] = {}
+    for name, net in nets.items():
+        corr = weight_correlation(net["joints"])
+        partners = best_partners(corr)
+        limb_sets = [limbs_from_best_partners(c, ids) for c in corr]
+        consensus, share = _consensus(limb_sets)
+        study[name] = {
+            "correlation_mean": corr.mean(0),
+            "correlation_first": corr[0],
+            "limbs_consensus": consensus,
+            "consensus_share": share,
+            "agreement_with_schedule": float((partners == schedule_partner[None, :]).mean()),
+            "diverged": int(np.sum(net.get("diverged", 0))),
+        }
+    say(progress, "effect readouts")
+    view = fix if view_extra is None else np.concatenate([fix, np.asarray(view_extra, float).reshape(len(x), -1)], 1)
+    view_scaled = view / np.where(view.std(0) > 0, view.std(0), 1.0)
+    effects = regression_effects(q, view_scaled, trial)
+    eff_sim = cosine_similarity(effects)
+    eff_limbs, eff_quality = group_limbs(eff_sim, ids, n_limbs=n_limbs)
+    quad = quadratic_effects(q, view, trial)
+    curv_sim = cosine_similarity(quad.curvature)
+    curv_limbs, curv_quality = group_limbs(curv_sim, ids, n_limbs=n_limbs)
+    som = nets["SOM"]["weights"][0]
+    som_effects = network_effects(som[:, :n], som[:, n:])
+    evidence: dict[str, Any] = {
+        "rows": len(x),
+        "trials": len(np.unique(trial)),
+        "view_features": ["fixation_x", "fixation_y"] + [f"extra_{i}" for i in range(view.shape[1] - 2)],
+        "clustering": {
+            "distance_scaling": "fixation points standardised per coordinate before s(i,j) = exp(-d^2 / 2)",
+            "silhouette_curve": classes["silhouette_curve"],
+            "k_silhouette": classes["k"],
+            "silhouette_score": classes["silhouette"],
+            "singular_values": classes["singular_values"],
+            "k_singular_values": classes["k_sv"],
+        },
+        "schedule_correlation": schedule,
+        "study": {
+            "networks": {"grid": list(grid), "epochs": epochs, "restarts": restarts, "lvq_rate": lvq_rate},
+            **study,
+        },
+        "effects": {
+            "matrix": eff_sim,
+            "effect_vectors": effects,
+            "limbs": eff_limbs,
+            **eff_quality,
+            "som_network_effects_cosine": cosine_similarity(som_effects),
+        },
+        "curvature": {
+            "matrix": curv_sim,
+            "curvature_vectors": quad.curvature,
+            "limbs": curv_limbs,
+            "identifiable": quad.curvature_identifiable,
+            **curv_quality,
+        },
+        "warnings": [],
+    }
+    if readout == "auto":
+        if quad.curvature_identifiable >= _CURVATURE_MIN_IDENTIFIABLE:
+            chosen = "curvature"
+            why = (
+                f"the babbling separates the joints' squares (identifiability {quad.curvature_identifiable:.2f} >= "
+                f"{_CURVATURE_MIN_IDENTIFIABLE}), so the sign-free curvature readout applies: it holds for any "
+                "wiring and mounting"
+            )
+        else:
+            chosen = "effects"
+            why = (
+                f"the babbling does not separate the joints' squares (identifiability "
+                f"{quad.curvature_identifiable:.2f}), so the curvature readout is blind; the linear effect readout "
+                "is used. The study's correlation readout is not: its best partners agree with the babbling "
+                "schedule's own joint correlations in "
+                f"{100 * np.mean([s['agreement_with_schedule'] for s in study.values()]):.0f} % of rows"
+            )
+            evidence["warnings"].append(
+                "effects readout: assumes every arm's servos share one sign convention; with a mirrored mount the "
+                "two shoulder rolls look alike (both act through the torso's yaw), so babble with "
+                "design='independent' to use the sign-free curvature readout"
+            )
+    else:
+        chosen = readout
+        why = f"readout forced to {readout!r}"
+    limbs = {"curvature": curv_limbs, "effects": eff_limbs}.get(chosen)
+    if chosen == "study":
+        limbs = study["LVQS"]["limbs_consensus"]
+    assert limbs is not None
+    evidence["readout"] = {"chosen": chosen, "why": why}
+    evidence["seconds"] = time.perf_counter() - started
+    say(progress, f"limbs {limbs} from the {chosen} readout")
+    return Stage1Result(limbs=limbs, readout=chosen, motor_ids=ids, evidence=evidence)
+
+
+def write_body_schema(result: Stage1Result | BodySchema, path: str | Path) -> None:
+    """Write ``body_schema.yaml``: the limbs as lists of motor ids, then the evidence (human-readable)."""
+    schema = result.body_schema() if isinstance(result, Stage1Result) else result
+    schema.write(path)
+
+
+def read_body_schema(path: str | Path) -> BodySchema:
+    """Read ``body_schema.yaml`` (see :meth:`BodySchema.read`)."""
+    return BodySchema.read(path)
