@@ -20,7 +20,7 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32
@@ -28,29 +28,15 @@ from std_msgs.msg import Bool, Int32
 from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, run_node
 from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
-from bhr_learning.stage1.babbling import (
-    AX12_NO_LOAD_SPEED_RAD_S,
-    DESIGNS,
-    BabblingRun,
-    babbling_joints,
-    plan_babbling,
-)
+from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, DESIGNS, BabblingRun, babbling_joints, plan_babbling
 
 # Timer ticks per babbling step: a step goes out at most a quarter period late (plus scheduling latency).
 TICKS_PER_STEP = 4
-# Transient local with room for every marker of a session: a late-matching recorder still gets trial 0.
-TRIAL_QOS = QoSProfile(
-    depth=1000,
-    history=HistoryPolicy.KEEP_LAST,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-DONE_QOS = QoSProfile(
-    depth=1,
-    history=HistoryPolicy.KEEP_LAST,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+
+
+# Room for every marker of a session: a late-matching recorder still gets trial 0.
+TRIAL_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DONE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass(frozen=True)
@@ -81,6 +67,12 @@ class BabblerParams:
     )
     exit_when_done: bool = param(True, "Exit with status 0 after the return to rest; false = stay up")
 
+    def plan_settings(self) -> dict:
+        """The keyword arguments of :func:`~bhr_learning.stage1.babbling.plan_babbling` these parameters give."""
+        keys = ("design", "amplitude", "trials", "steps", "period_s", "seed")
+        speed = self.max_speed_fraction * AX12_NO_LOAD_SPEED_RAD_S
+        return {**{k: getattr(self, k) for k in keys}, "max_speed_rad_s": speed}
+
 
 class Babbler(Node):
     """Waits for the initial pose, then plays the babbling plan on ``joint_commands``."""
@@ -96,15 +88,7 @@ class Babbler(Node):
             self._names, self._limits = babbling_joints(p.joints, robot)
         except ValueError as exc:
             raise StartupError(f"parameter joints: {exc}") from exc
-        self._settings = {
-            "design": p.design,
-            "amplitude": p.amplitude,
-            "trials": p.trials,
-            "steps": p.steps,
-            "period_s": p.period_s,
-            "seed": p.seed,
-            "max_speed_rad_s": p.max_speed_fraction * AX12_NO_LOAD_SPEED_RAD_S,
-        }
+        self._settings = p.plan_settings()
         # Check the design and its parameters now, on a pose at mid-range, so a bad combination fails at start
         # naming the parameters instead of after the wait for joint_states.
         try:
@@ -170,10 +154,8 @@ class Babbler(Node):
             self._command_pub.publish(msg)
         if tick.finished:
             self._done_pub.publish(Bool(data=True))
-            if self._run.skipped:
-                self.get_logger().warning(
-                    f"{self._run.skipped} babbling step(s) were skipped: the node clock ran ahead"
-                )
+            if skipped := self._run.skipped:
+                self.get_logger().warning(f"{skipped} babbling step(s) were skipped: the node clock ran ahead")
             self._done_at = time.monotonic()
             self._drain()
 

@@ -86,6 +86,16 @@ def plain_numbers(a: Any, digits: int = 4) -> Any:
     return a
 
 
+def read_document(path: Path, what: str, parse: Callable[[str], Any], language: str, errors: type[Exception]) -> Any:
+    """The parsed text of a file; a ValueError names the file and what went wrong (unreadable, malformed)."""
+    try:
+        return parse(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    except errors as exc:
+        raise ValueError(f"{path}: not valid {language} ({exc})") from None
+
+
 @dataclass
 class Stage1Result:
     """What stage 1 learned from one babbling session.
@@ -179,12 +189,7 @@ class BodySchema:
             If the file is not a body schema (naming what is missing) or has a newer layout version.
         """
         p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ValueError(f"{p}: cannot read the body schema ({exc.strerror})") from None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"{p}: not valid YAML ({exc})") from None
+        data = read_document(p, "body schema", yaml.safe_load, "YAML", yaml.YAMLError)
         if not isinstance(data, dict) or not isinstance(data.get("body_schema"), dict):
             raise ValueError(f"{p}: expected a mapping with key 'body_schema'")
         version = data.get("version", BODY_SCHEMA_VERSION)

@@ -38,6 +38,7 @@ from bhr_learning.stage1.learn import (
     fixation_classes,
     learn_body_schema,
     plain_numbers,
+    read_document,
     say,
     standardise,
     study_networks,
@@ -150,13 +151,7 @@ class SweepSummary:
     def read(cls, path: str | Path) -> SweepSummary:
         """Read ``summary.json``; a ValueError names the file and what is wrong."""
         p = Path(path)
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ValueError(f"{p}: cannot read the sweep summary ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{p}: not valid JSON ({exc})") from None
-        return cls.from_dict(data, str(p))
+        return cls.from_dict(read_document(p, "sweep summary", json.loads, "JSON", json.JSONDecodeError), str(p))
 
 
 def read_sweep_summary(path: str | Path) -> SweepSummary:
