@@ -23,8 +23,9 @@ import pytest
 import yaml
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Int32
+from std_msgs.msg import Bool, Int32, String
 
+from bhr_driver.node_utils import PROGRESS_QOS
 from bhr_driver.robot_model import RobotDescription, find_config
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
 from bhr_ws.graph import find_executable
@@ -53,6 +54,7 @@ def test_babbler_commands_stay_inside_limits_are_smooth_and_mark_trials(ros_grap
     commands = probe.subscribe("joint_commands", JointState, RELIABLE)
     trials = probe.subscribe("babble/trial", Int32, RELIABLE)
     done = probe.subscribe("babble/done", Bool, LATCHED)
+    progress = probe.subscribe("/babbler/progress", String, PROGRESS_QOS)
     # An initial pose near the limits (the amplitude must shrink there), reported in two partial messages
     # per cycle, as a driver does when some reads fail.
     initial = {name: 0.0 for name in JOINTS}
@@ -72,6 +74,10 @@ def test_babbler_commands_stay_inside_limits_are_smooth_and_mark_trials(ros_grap
     assert wait_exit(ros_graph, babbler, 60) == 0
     assert done.wait(1, 10)[0].data is True
     assert [m.data for m in trials.wait(4, 10)] == [0, 1, 2, -1]
+    # The milestones the log shows, on ~/progress too.
+    milestones = [m.data for m in progress.wait(4, 10)]
+    assert milestones[0] == "trial 1/3" and milestones[1].startswith("trial 2/3")
+    assert milestones[-1].startswith("back at the initial pose after ")
 
     plan = plan_babbling(
         JOINTS,
