@@ -23,17 +23,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from bhr_driver.params import ParamSpec, check_value, param_specs
+from bhr_driver.params import ParamSpec, StartupError, check_value, param_specs
 
 __all__ = ["PROGRESS_QOS", "ProgressReporter", "StartupError", "declare_parameters", "descriptor", "run_node"]
 
 T = TypeVar("T")
 
 _ARRAY_ELEMENTS = {"integer": int, "double": float, "string": str, "bool": bool}
-
-
-class StartupError(RuntimeError):
-    """A node cannot start; the message names the parameter or resource and what was expected."""
 
 
 def descriptor(

@@ -21,12 +21,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ARRAY_TYPES", "ParamInfo", "ParamSpec", "check_value", "param", "param_specs"]
+__all__ = ["ARRAY_TYPES", "ParamInfo", "ParamSpec", "StartupError", "check_value", "param", "param_specs"]
 
 #: Element types an array parameter may name when its default is empty (ROS cannot infer it from []).
 ARRAY_TYPES = ("integer", "double", "string", "bool")
 
 _KEY = "bhr_param"
+
+
+class StartupError(RuntimeError):
+    """A node cannot start; the message names the parameter or resource and what was expected.
+
+    ROS-free, so the modules behind a node (source selection, the servo chain's start-up) can raise it;
+    :func:`bhr_driver.node_utils.run_node` turns it into one line on stderr and exit code 1.
+    """
 
 
 @dataclass(frozen=True)

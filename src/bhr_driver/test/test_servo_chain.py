@@ -15,9 +15,9 @@ import pytest
 
 from bhr_driver import sim
 from bhr_driver.bus import CorruptReply, ServoBus
-from bhr_driver.driver_node import ChainSettings, DriverError, ServoChain
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import FaultConfig, SimChain, load_sim_config
+from bhr_driver.sync_loop import ChainSettings, DriverError, ServoChain
 from bhr_driver.transport import SerialTransport
 
 ROBOT = RobotDescription.load()

@@ -2,7 +2,7 @@
 
 The ``babbler`` node publishes :func:`babbling_references` on ``joint_commands``; :func:`simulate_babbling`
 runs the same session offline, deterministically, through the same code paths as the live graph (the driver's
-:class:`~bhr_driver.driver_node.ServoChain` speaking Protocol 1.0 bytes to the simulated chain over
+:class:`~bhr_driver.sync_loop.ServoChain` speaking Protocol 1.0 bytes to the simulated chain over
 ``bhrsim://``, the crawl camera render, the egomotion tracker) and returns the stage 1 data matrix.
 
 Designs (``DESIGNS``)
@@ -305,7 +305,7 @@ def simulate_babbling(
     """Babble offline in the simulated world and return what the robot would have recorded.
 
     Every step: the references of :func:`babbling_references` go to the driver's
-    :class:`~bhr_driver.driver_node.ServoChain` (joint names of ``robot``), one bus cycle writes them and reads
+    :class:`~bhr_driver.sync_loop.ServoChain` (joint names of ``robot``), one bus cycle writes them and reads
     every servo (real Protocol 1.0 bytes over ``bhrsim://`` to a :class:`~bhr_driver.sim.SimChain` on a
     :class:`~bhr_driver.sim.ManualClock`), the crawl camera renders the view from the chain's *physical*
     joint angles, the egomotion tracker updates the fixation point, and the clock advances by ``period``.
@@ -350,14 +350,14 @@ def simulate_babbling(
     ------
     ValueError
         For an unknown design or estimator (listing the valid ones).
-    bhr_driver.driver_node.DriverError
+    bhr_driver.sync_loop.DriverError
         If the simulated servos cannot be started.
     """
     from bhr_driver import sim
     from bhr_driver.bus import ServoBus
-    from bhr_driver.driver_node import ChainSettings, ServoChain
     from bhr_driver.robot_model import RobotDescription
     from bhr_driver.sim.chain import ManualClock, SimChain, SimConfig, load_sim_config
+    from bhr_driver.sync_loop import ChainSettings, ServoChain
     from bhr_driver.transport import SerialTransport
     from bhr_perception.egomotion import EgomotionTracker
     from bhr_perception.render import CrawlRenderer, Realism

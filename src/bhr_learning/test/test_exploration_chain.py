@@ -1,6 +1,6 @@
 """Limit discovery through the simulated servo chain, without ROS.
 
-The driver's ROS-free core (:class:`bhr_driver.driver_node.ServoChain`) talks Protocol 1.0 over ``bhrsim://``
+The driver's ROS-free core (:class:`bhr_driver.sync_loop.ServoChain`) talks Protocol 1.0 over ``bhrsim://``
 to the simulated AX-12A chain of ``config/sim_robot.yaml`` on a :class:`ManualClock` (20 ms bus cycles, a
 command every 50 ms, the back-off sent in the cycle that saw the stop), exactly the loop the ``explorer`` and
 ``dynamixel_driver`` nodes run over DDS. The world's stops come from the sim file; the explorer only sees
@@ -19,9 +19,9 @@ import pytest
 
 from bhr_driver import ax12, sim
 from bhr_driver.bus import ServoBus
-from bhr_driver.driver_node import ChainSettings, ServoChain
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import ManualClock, SimChain, load_sim_config
+from bhr_driver.sync_loop import ChainSettings, ServoChain
 from bhr_driver.transport import SerialTransport
 from bhr_learning.exploration import Exploration, ExplorationConfig, LearnedLimits
 

@@ -1,32 +1,28 @@
-"""The ``dynamixel_driver`` node: the robot's servo bus on ROS topics.
+"""The driver's sync loop, ROS-free: the configured servos on one bus, their start-up, cycle and faults.
 
-Each cycle it sends one SYNC_WRITE with the pending goals, then one READ(36, 6) per servo (Protocol
-1.0 has no SYNC_READ and the AX-12A no BULK_READ) and publishes ``joint_states``. Commands arrive on
-``joint_commands`` by joint name and are clamped to the limits before they reach the wire. The bus
-work lives in :class:`ServoChain` (ROS-free, testable without rclpy); this module only converts
-messages and parameters at the edges.
+One cycle = one SYNC_WRITE of the pending goals, then one READ(36, 6) per online servo (Protocol 1.0 has
+no SYNC_READ, the AX-12A no BULK_READ), then a PING of each offline servo that is due. Commands are queued
+by joint name and clamped to the limits here, before they reach the wire. Sits on top of
+``protocol -> ax12 -> transport -> bus``; the ``dynamixel_driver`` node only converts messages.
+See docs/design.md, "Robot I/O".
 """
 
 from __future__ import annotations
 
 import math
-import os
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
-from sensor_msgs.msg import JointState
-
 from bhr_driver import ax12
 from bhr_driver.bus import BusError, CorruptReply, NoReply, ServoBus
-from bhr_driver.node_utils import StartupError, descriptor, run_node
+from bhr_driver.diagnostics import RateMeter, Status
+from bhr_driver.params import StartupError
 from bhr_driver.protocol import ErrorBit, error_names
-from bhr_driver.robot_model import JointSpec, RobotDescription
-from bhr_driver.transport import PortLost, SerialTransport, TransportError
+from bhr_driver.robot_model import JointSpec
+from bhr_driver.transport import PortLost, TransportError
+
+__all__ = ["ChainSettings", "CycleResult", "DriverError", "JointServo", "ServoChain"]
 
 
 class DriverError(StartupError):
@@ -79,6 +75,15 @@ class CycleResult:
     events: list[tuple[str, str]] = field(default_factory=list)  # (level, message)
     port_open: bool = True
 
+    def readings(self) -> tuple[list[str], list[float], list[float], list[float]]:
+        """Names, positions (rad), velocities (rad/s) and efforts (signed load, -1..1) of the joints read fresh."""
+        return (
+            [s.joint.name for s in self.fresh],
+            [s.position for s in self.fresh],
+            [s.velocity for s in self.fresh],
+            [s.effort for s in self.fresh],
+        )
+
 
 class ServoChain:
     """The configured servos on one bus: start-up, the read/write cycle, faults and recovery.
@@ -102,6 +107,7 @@ class ServoChain:
         self._lock = threading.Lock()  # one bus user at a time: cycle, commands' bookkeeping, shutdown
         self.cycles = 0
         self.port_losses = 0
+        self.cycle_rate = RateMeter(window_s=5.0)
         self._was_open = True
 
     # -- start-up ---------------------------------------------------------------------------------
@@ -260,6 +266,7 @@ class ServoChain:
     def cycle(self, now: float | None = None) -> CycleResult:
         """One bus cycle: write pending goals, read every online servo, re-ping offline ones."""
         now = time.monotonic() if now is None else now
+        self.cycle_rate.tick(now)
         result = CycleResult()
         with self._lock:
             transport = self.bus.transport
@@ -393,259 +400,52 @@ class ServoChain:
                 servo.consecutive_failures = 0
                 result.events.append(("info", f"{servo.joint.name} (id {servo.joint.servo_id}) answers again"))
 
+    # -- diagnostics ------------------------------------------------------------------------------
+    def health(self, now: float | None = None) -> list[Status]:
+        """The bus's status and one per servo: offline, an error bit set, stale this cycle, or ok."""
+        now = time.monotonic() if now is None else now
+        rate = self.cycle_rate.rate(now)
+        transport = self.bus.transport
+        statuses = [
+            Status(
+                "bus",
+                transport.url,
+                "ok" if transport.is_open else "error",
+                f"{rate:.1f} cycles/s" if transport.is_open else "port lost, reopening",
+                {
+                    "cycles": self.cycles,
+                    "rate_hz": round(rate, 2),
+                    "port_losses_seen_by_driver": self.port_losses,
+                    **vars(transport.stats),
+                },
+            )
+        ]
+        for servo in self.servos:
+            if not servo.online:
+                level, message = "error", "offline"
+            elif servo.error:
+                level, message = "warn", ", ".join(error_names(servo.error))
+            elif not servo.fresh:
+                level, message = "stale", "no fresh reading this cycle"
+            else:
+                level, message = "ok", "ok"
+            counters = {
+                "servo_id": servo.joint.servo_id,
+                "reads_ok": servo.reads_ok,
+                "no_reply": servo.no_reply,
+                "corrupt": servo.corrupt,
+                "consecutive_failures": servo.consecutive_failures,
+                "overloads": servo.overloads,
+                "goals_clamped": servo.goals_clamped,
+                "error_bits": servo.error,
+                "position_ticks": servo.position_ticks,
+            }
+            statuses.append(
+                Status(servo.joint.name, f"{transport.url}#id{servo.joint.servo_id}", level, message, counters)
+            )
+        return statuses
+
     def close(self) -> None:
         """Release the port."""
         with self._lock:
             self.bus.transport.close()
-
-
-class DynamixelDriver(Node):
-    """ROS edge of the servo chain: parameters, ``joint_commands`` in, ``joint_states`` and diagnostics out."""
-
-    def __init__(self) -> None:
-        super().__init__("dynamixel_driver")
-        p = self.declare_parameter
-        port = p(
-            "port",
-            "sim",
-            descriptor(
-                "Serial device (/dev/ttyUSB0), pyserial URL (socket://127.0.0.1:PORT) or 'sim' for the built-in "
-                "simulated AX-12A chain"
-            ),
-        ).value
-        baud = p("baud", 1_000_000, descriptor("Bus baud rate", int_range=(9600, 3_000_000))).value
-        rate_hz = p(
-            "rate_hz", 50.0, descriptor("Bus cycles (and joint_states) per second", float_range=(1.0, 1000.0))
-        ).value
-        robot_file = p(
-            "robot_description",
-            "",
-            descriptor(
-                "Robot description YAML (ids, joint names, offsets, directions, limits); '' = config/robot.yaml"
-            ),
-        ).value
-        latency = p(
-            "adapter_latency_s",
-            0.005,
-            descriptor(
-                "Worst-case USB adapter latency added to every reply deadline (FTDI with a 1 ms latency timer: "
-                "about 0.002)",
-                float_range=(0.0, 0.1),
-            ),
-        ).value
-        margin = p(
-            "reply_margin_s", 0.002, descriptor("Extra slack on every reply deadline", float_range=(0.0, 0.1))
-        ).value
-        settings = ChainSettings(
-            offline_after=p(
-                "offline_after",
-                10,
-                descriptor("Consecutive failed reads that put a servo offline", int_range=(1, 1000)),
-            ).value,
-            reping_period_s=p(
-                "reping_period_s",
-                1.0,
-                descriptor("How often an offline servo is pinged", float_range=(0.05, 60.0)),
-            ).value,
-            overload_recovery_s=p(
-                "overload_recovery_s",
-                0.5,
-                descriptor(
-                    "Pause after an overload alarm before the torque limit is restored",
-                    float_range=(0.0, 10.0),
-                ),
-            ).value,
-            default_velocity=p(
-                "default_velocity",
-                0.0,
-                descriptor(
-                    "Joint speed (rad/s) for commands without velocity; 0 = the servo's maximum",
-                    float_range=(0.0, 12.0),
-                ),
-            ).value,
-            startup_ping_attempts=p(
-                "startup_ping_attempts",
-                3,
-                descriptor("Pings per servo at start before it counts as missing", int_range=(1, 100)),
-            ).value,
-        )
-        sim_config = p(
-            "sim_config",
-            "",
-            descriptor("port:=sim only: simulated chain YAML (wiring, mounting, stops); '' = config/sim_robot.yaml"),
-        ).value
-        rtf = p(
-            "real_time_factor",
-            1.0,
-            descriptor("port:=sim only: simulated seconds per wall second", float_range=(0.01, 100.0)),
-        ).value
-        publish_clock = p(
-            "publish_clock", False, descriptor("port:=sim only: publish the simulation's time on /clock")
-        ).value
-        diag_period = p(
-            "diagnostics_period_s",
-            1.0,
-            descriptor("Period of the diagnostics message", float_range=(0.1, 60.0)),
-        ).value
-
-        try:
-            self.robot = RobotDescription.load(robot_file or None)
-        except (OSError, ValueError) as exc:
-            raise DriverError(f"parameter robot_description: {exc}") from exc
-
-        self._sim_clock = None
-        url = port
-        if port == "sim":
-            url = self._start_simulation(sim_config, rtf, publish_clock)
-        transport = SerialTransport(url, baud=baud, adapter_latency_s=latency, reply_margin_s=margin)
-        try:
-            transport.open()
-        except TransportError as exc:
-            raise DriverError(f"parameter port: {exc}") from exc
-        self.chain = ServoChain(ServoBus(transport), self.robot.joints, settings)
-        try:
-            self.chain.start()
-        except BusError as exc:
-            self.chain.close()
-            raise DriverError(f"servo set-up failed: {exc}") from exc
-        except DriverError:
-            self.chain.close()
-            raise
-        self.get_logger().info(
-            f"driving {len(self.robot.joints)} servos on {url} at {baud} baud, {rate_hz:g} Hz; torque on"
-        )
-
-        self._states_pub = self.create_publisher(JointState, "joint_states", 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
-        self.create_subscription(
-            JointState,
-            "joint_commands",
-            self._on_command,
-            10,
-        )
-        self._cycle_times: list[float] = []
-        self.create_timer(1.0 / rate_hz, self._on_cycle)
-        self.create_timer(
-            diag_period,
-            self._on_diagnostics,
-            clock=Clock(clock_type=ClockType.STEADY_TIME),
-        )
-
-    def _start_simulation(self, sim_config: str, rtf: float, publish_clock: bool) -> str:
-        from bhr_driver import sim
-        from bhr_driver.sim.chain import SimChain, SimClock, load_sim_config
-        from bhr_driver.sim.ros_outputs import SimOutputs
-
-        try:
-            config = load_sim_config(sim_config or None)
-        except (OSError, ValueError) as exc:
-            raise DriverError(f"parameter sim_config: {exc}") from exc
-        self._sim_clock = SimClock(real_time_factor=rtf)
-        self.sim_chain = SimChain(config, clock=self._sim_clock)
-        name = f"dynamixel_driver-{os.getpid()}"
-        sim.register_chain(name, self.sim_chain)
-        # The chain lives in this process, so this process publishes its clock and ground truth.
-        self.sim_outputs = SimOutputs(self, self.sim_chain, self._sim_clock, publish_clock, 100.0)
-        return f"bhrsim://{name}"
-
-    def _on_command(self, msg: JointState) -> None:
-        rejection, clamped = self.chain.command(list(msg.name), list(msg.position), list(msg.velocity))
-        if rejection is not None:
-            self.get_logger().warning(f"joint_commands rejected: {rejection}")
-        elif clamped:
-            self.get_logger().debug(f"joint_commands: targets clamped to the limits for {clamped}")
-
-    def _on_cycle(self) -> None:
-        result = self.chain.cycle()
-        self._cycle_times.append(time.monotonic())
-        logger = self.get_logger()
-        for level, text in result.events:
-            # One call site per severity: rclpy refuses a call site whose severity changes.
-            if level == "error":
-                logger.error(text)
-            elif level == "warn":
-                logger.warning(text)
-            else:
-                logger.info(text)
-        if not result.fresh:
-            return
-        msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.name = [s.joint.name for s in result.fresh]
-        msg.position = [s.position for s in result.fresh]
-        msg.velocity = [s.velocity for s in result.fresh]
-        msg.effort = [s.effort for s in result.fresh]
-        self._states_pub.publish(msg)
-
-    def _on_diagnostics(self) -> None:
-        now = time.monotonic()
-        recent = [t for t in self._cycle_times if now - t <= 5.0]
-        self._cycle_times = recent
-        rate = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and recent[-1] > recent[0] else 0.0
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        transport = self.chain.bus.transport
-        bus = DiagnosticStatus(name=f"{self.get_name()}: bus", hardware_id=transport.url)
-        bus.level = DiagnosticStatus.OK if transport.is_open else DiagnosticStatus.ERROR
-        bus.message = f"{rate:.1f} cycles/s" if transport.is_open else "port lost, reopening"
-        bus.values = _key_values(
-            cycles=self.chain.cycles,
-            rate_hz=round(rate, 2),
-            port_losses_seen_by_driver=self.chain.port_losses,
-            **vars(transport.stats),
-        )
-        array.status.append(bus)
-        for servo in self.chain.servos:
-            status = DiagnosticStatus(
-                name=f"{self.get_name()}: {servo.joint.name}",
-                hardware_id=f"{transport.url}#id{servo.joint.servo_id}",
-            )
-            if not servo.online:
-                status.level, status.message = DiagnosticStatus.ERROR, "offline"
-            elif servo.error:
-                status.level, status.message = DiagnosticStatus.WARN, ", ".join(error_names(servo.error))
-            elif not servo.fresh:
-                status.level, status.message = DiagnosticStatus.STALE, "no fresh reading this cycle"
-            else:
-                status.level, status.message = DiagnosticStatus.OK, "ok"
-            status.values = _key_values(
-                servo_id=servo.joint.servo_id,
-                reads_ok=servo.reads_ok,
-                no_reply=servo.no_reply,
-                corrupt=servo.corrupt,
-                consecutive_failures=servo.consecutive_failures,
-                overloads=servo.overloads,
-                goals_clamped=servo.goals_clamped,
-                error_bits=servo.error,
-                position_ticks=servo.position_ticks,
-            )
-            array.status.append(status)
-        self._diag_pub.publish(array)
-
-    def shutdown_hardware(self) -> None:
-        """Torque off and release the port (called once, from ``main``'s ``finally``).
-
-        Reported on stderr rather than through the node's logger: by now the signal handler has shut
-        the ROS context down, so /rosout can no longer carry it.
-        """
-        if self.chain.torque_off():
-            print(f"[{self.get_name()}] torque off, port closed", file=sys.stderr, flush=True)
-        else:
-            print(f"[{self.get_name()}] could not switch torque off: the port is gone", file=sys.stderr, flush=True)
-        self.chain.close()
-
-
-def _key_values(**values: object) -> list[KeyValue]:
-    return [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-
-
-def main(args: list[str] | None = None) -> None:
-    """Run the driver until SIGINT/SIGTERM; torque is switched off on the way out."""
-    # Single-threaded on purpose: rclpy's MultiThreadedExecutor busy-spins on ROS-time timers under
-    # use_sim_time (measured: a full core, timers at a tenth of their rate). A bus cycle takes a few ms,
-    # so commands, parameters and diagnostics still get most of every period.
-    run_node(DynamixelDriver, args=args, cleanup=lambda node: node.shutdown_hardware())
-
-
-if __name__ == "__main__":
-    main()
