@@ -1,4 +1,4 @@
-"""Shared ROS edges for every BHR node: parameters declared from a dataclass and the clean run/shutdown pattern.
+"""Shared ROS edges for every BHR node: parameters from a dataclass, QoS, timers, diagnostics, run/shutdown.
 
 Every executable's ``main`` goes through :func:`run_node`, so all of them shut down the same way on
 SIGINT and SIGTERM (no traceback, node destroyed before ``rclpy.try_shutdown``) and turn a bad start-up
@@ -15,17 +15,31 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
 from std_msgs.msg import String
 
+from bhr_driver.diagnostics import LEVELS, Status
 from bhr_driver.params import ParamSpec, StartupError, check_value, param_specs
 
-__all__ = ["PROGRESS_QOS", "ProgressReporter", "StartupError", "declare_parameters", "descriptor", "run_node"]
+__all__ = [
+    "IMAGE_QOS",
+    "PROGRESS_QOS",
+    "DiagnosticsPublisher",
+    "ProgressReporter",
+    "StartupError",
+    "declare_parameters",
+    "descriptor",
+    "run_node",
+    "steady_timer",
+]
 
 T = TypeVar("T")
 
@@ -55,6 +69,61 @@ PROGRESS_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+
+#: ``camera/image_raw``: reliable, keep last 5, volatile. The camera publishes with it and its subscribers
+#: use it too: a reliable subscriber of the same depth loses no frame to the transport (a lost frame doubles
+#: the next frame's motion) and never queues more than 5. A best-effort subscriber also matches.
+IMAGE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=5,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def steady_timer(node: Node, period_s: float, callback: Callable[[], None]) -> Timer:
+    """A timer on the steady clock: it keeps its wall-clock period when the node runs on sim time."""
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+_LEVEL_BYTES = dict(
+    zip(
+        LEVELS,
+        (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE),
+        strict=True,
+    )
+)
+
+
+class DiagnosticsPublisher:
+    """Publish ``collect()``'s :class:`~bhr_driver.diagnostics.Status` list on ``diagnostics`` every ``period_s``.
+
+    A steady timer, so the diagnostics keep coming when the node's clock is sim time; each status is
+    named ``<node name>: <status name>`` and its values are published as strings.
+    """
+
+    def __init__(self, node: Node, period_s: float, collect: Callable[[], list[Status]]) -> None:
+        self._node = node
+        self._collect = collect
+        self._pub = node.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.timer = steady_timer(node, period_s, self.publish)
+
+    def publish(self) -> None:
+        """Publish one DiagnosticArray of what ``collect`` reports now."""
+        array = DiagnosticArray()
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        for status in self._collect():
+            array.status.append(
+                DiagnosticStatus(
+                    level=_LEVEL_BYTES[status.level],
+                    name=f"{self._node.get_name()}: {status.name}",
+                    message=status.message,
+                    hardware_id=status.hardware_id,
+                    values=[KeyValue(key=k, value=str(v)) for k, v in status.values.items()],
+                )
+            )
+        self._pub.publish(array)
 
 
 class ProgressReporter:

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
+from bhr_driver.node_utils import steady_timer
 from bhr_driver.sim.chain import SimChain, SimClock
 from bhr_driver.sim.servo import TICKS_PER_DEGREE
 
@@ -48,7 +48,7 @@ class SimOutputs:
             qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
             self._clock_pub = node.create_publisher(ClockMsg, "/clock", qos)
         self._truth_pub = node.create_publisher(JointState, "sim/joint_states", 10)
-        node.create_timer(1.0 / rate_hz, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady_timer(node, 1.0 / rate_hz, self.publish)
 
     def publish(self) -> None:
         """Publish one /clock tick and one ground-truth joint state."""
