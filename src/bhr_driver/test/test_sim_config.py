@@ -108,10 +108,11 @@ def test_different_wiring_is_what_the_bus_sees(tmp_path: Path) -> None:
 
 
 def test_ax12_sim_yaml_defaults_equal_the_node_declarations() -> None:
-    from bhr_driver.sim.ax12_sim_node import PARAMETERS
+    from bhr_driver.params import param_specs
+    from bhr_driver.sim.ax12_sim_node import Ax12SimParams
 
     params = yaml.safe_load((REPO_CONFIG / "ax12_sim.yaml").read_text())["ax12_sim"]["ros__parameters"]
-    declared = {name: default for name, default, _, _ in PARAMETERS} | {"silent_ids": []}
+    declared = {spec.name: spec.default for spec in param_specs(Ax12SimParams)}
     assert params == declared
     for name, value in params.items():
         assert type(value) is type(declared[name]), name

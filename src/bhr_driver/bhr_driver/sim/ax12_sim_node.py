@@ -12,13 +12,14 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from bhr_driver.node_utils import StartupError, descriptor, run_node
+from bhr_driver.node_utils import StartupError, declare_parameters, run_node
+from bhr_driver.params import param
 from bhr_driver.sim.chain import FaultConfig, SimChain, SimClock, SimConfigError, default_config_dir
 from bhr_driver.sim.ports import PtyServer, TcpServer
 from bhr_driver.sim.ros_outputs import SimOutputs
@@ -26,24 +27,48 @@ from bhr_driver.sim.ros_outputs import SimOutputs
 TRANSPORTS = ("pty", "tcp")
 
 
-#: (name, default, description, range). The defaults equal config/ax12_sim.yaml; ``silent_ids`` is
-#: declared separately because an empty list needs dynamic typing.
-PARAMETERS = (
-    ("transport", "pty", "'pty' (a pseudo-terminal device) or 'tcp' (socket:// URL)", None),
-    ("tcp_port", 0, "TCP port on 127.0.0.1 for transport 'tcp'; 0 = ephemeral", (0, 65535)),
-    ("link", "", "symlink kept pointing at the pty slave (stable path across vanish); '' = none", None),
-    ("port_file", "", "file the client device path / URL is written to once serving; '' = none", None),
-    ("config", "", "sim configuration YAML; '' = sim_robot.yaml in the packaged config folder", None),
-    ("real_time_factor", 1.0, "simulated seconds per wall second", (0.001, 1000.0)),
-    ("publish_clock", True, "publish /clock from the simulation clock", None),
-    ("clock_rate_hz", 100.0, "rate of /clock and sim/joint_states (wall time)", (1.0, 1000.0)),
-    ("drop_rate", 0.0, "fraction of status packets dropped", (0.0, 1.0)),
-    ("corrupt_rate", 0.0, "fraction of status packets corrupted (byte flipped or truncated)", (0.0, 1.0)),
-    ("delay_rate", 0.0, "fraction of status packets delayed by delay_s", (0.0, 1.0)),
-    ("delay_s", 0.0, "extra delay of the delayed status packets, seconds", (0.0, 10.0)),
-    ("vanish_duration_s", 1.0, "how long ~/vanish removes the port, seconds", (0.0, 3600.0)),
-    ("seed", 0, "seed of the fault injection", (0, 2**31 - 1)),
-)
+@dataclass(frozen=True)
+class Ax12SimParams:
+    """The simulated chain's parameters (config/ax12_sim.yaml)."""
+
+    transport: str = param("pty", "'pty' (a pseudo-terminal device) or 'tcp' (socket:// URL)")
+    tcp_port: int = param(0, "TCP port on 127.0.0.1 for transport 'tcp'; 0 = ephemeral", value_range=(0, 65535))
+    link: str = param("", "symlink kept pointing at the pty slave (stable path across vanish); '' = none")
+    port_file: str = param("", "file the client device path / URL is written to once serving; '' = none")
+    config: str = param("", "sim configuration YAML; '' = sim_robot.yaml in the packaged config folder")
+    real_time_factor: float = param(1.0, "simulated seconds per wall second", value_range=(0.001, 1000.0))
+    publish_clock: bool = param(True, "publish /clock from the simulation clock")
+    clock_rate_hz: float = param(100.0, "rate of /clock and sim/joint_states (wall time)", value_range=(1.0, 1000.0))
+    drop_rate: float = param(0.0, "fraction of status packets dropped", value_range=(0.0, 1.0))
+    corrupt_rate: float = param(
+        0.0, "fraction of status packets corrupted (byte flipped or truncated)", value_range=(0.0, 1.0)
+    )
+    delay_rate: float = param(0.0, "fraction of status packets delayed by delay_s", value_range=(0.0, 1.0))
+    delay_s: float = param(0.0, "extra delay of the delayed status packets, seconds", value_range=(0.0, 10.0))
+    silent_ids: list = param(
+        [], "servo ids that execute instructions but never answer; [] = none", array_type="integer"
+    )
+    vanish_duration_s: float = param(1.0, "how long ~/vanish removes the port, seconds", value_range=(0.0, 3600.0))
+    seed: int = param(0, "seed of the fault injection", value_range=(0, 2**31 - 1))
+
+    def __post_init__(self) -> None:
+        if self.transport not in TRANSPORTS:
+            raise ValueError(f"parameter 'transport' must be one of {list(TRANSPORTS)}, got {self.transport!r}")
+        if not all(0 <= i <= 253 for i in self.silent_ids):
+            raise ValueError(f"parameter 'silent_ids' must be a list of servo ids 0..253, got {self.silent_ids!r}")
+
+    def fault_config(self) -> FaultConfig:
+        """The injected faults; raises ValueError naming the parameter that is out of bounds."""
+        try:
+            return FaultConfig(
+                drop_rate=self.drop_rate,
+                corrupt_rate=self.corrupt_rate,
+                delay_rate=self.delay_rate,
+                delay_s=self.delay_s,
+                silent_ids=frozenset(self.silent_ids),
+            )
+        except ValueError as exc:
+            raise ValueError(f"parameter {exc}") from None
 
 
 def write_atomically(path: str | os.PathLike[str], text: str) -> None:
@@ -83,76 +108,32 @@ class Ax12SimNode(Node):
             raise
 
     def _setup(self) -> None:
-        p = self._declare_parameters()
-
-        transport = p["transport"]
-        if transport not in TRANSPORTS:
-            raise ValueError(f"parameter 'transport' must be one of {list(TRANSPORTS)}, got {transport!r}")
-        if not p["real_time_factor"] > 0:
-            raise ValueError(f"parameter 'real_time_factor' must be > 0, got {p['real_time_factor']}")
-        silent = self._silent_ids()
+        p = declare_parameters(self, Ax12SimParams)
+        faults = p.fault_config()
+        config_path = p.config or str(default_config_dir() / "sim_robot.yaml")
         try:
-            faults = FaultConfig(
-                drop_rate=p["drop_rate"],
-                corrupt_rate=p["corrupt_rate"],
-                delay_rate=p["delay_rate"],
-                delay_s=p["delay_s"],
-                silent_ids=frozenset(silent),
-            )
-        except ValueError as exc:
-            raise ValueError(f"parameter {exc}") from None
-        config_path = p["config"] or str(default_config_dir() / "sim_robot.yaml")
-        try:
-            self.sim_clock = SimClock(p["real_time_factor"])
-            self.chain = SimChain(config_path, clock=self.sim_clock, faults=faults, seed=p["seed"])
+            self.sim_clock = SimClock(p.real_time_factor)
+            self.chain = SimChain(config_path, clock=self.sim_clock, faults=faults, seed=p.seed)
         except SimConfigError as exc:
             raise ValueError(f"parameter 'config' ({config_path}): {exc}") from None
-        self.vanish_duration_s = p["vanish_duration_s"]
+        self.vanish_duration_s = p.vanish_duration_s
 
-        if transport == "pty":
-            self._server = PtyServer(self.chain, link=p["link"] or None)
+        if p.transport == "pty":
+            self._server = PtyServer(self.chain, link=p.link or None)
             client_path = self._server.path
             self.get_logger().info(f"pty slave {self._server.device}")
         else:
-            self._server = TcpServer(self.chain, port=p["tcp_port"])
+            self._server = TcpServer(self.chain, port=p.tcp_port)
             client_path = self._server.url
         self.client_path = client_path
-        if p["port_file"]:
-            write_atomically(p["port_file"], client_path + "\n")
-            self._port_file = Path(p["port_file"])
+        if p.port_file:
+            write_atomically(p.port_file, client_path + "\n")
+            self._port_file = Path(p.port_file)
         # Harnesses read this one line to find the port.
         print(f"ax12_sim: serving {len(self.chain)} AX-12A servos on {client_path}", flush=True)
 
-        self.outputs = SimOutputs(self, self.chain, self.sim_clock, p["publish_clock"], p["clock_rate_hz"])
+        self.outputs = SimOutputs(self, self.chain, self.sim_clock, p.publish_clock, p.clock_rate_hz)
         self.create_service(Trigger, "~/vanish", self._on_vanish)
-
-    def _declare_parameters(self) -> dict:
-        values = {}
-        for name, default, description, value_range in PARAMETERS:
-            if value_range is None:
-                desc = descriptor(description)
-            elif isinstance(default, float):
-                desc = descriptor(description, float_range=value_range)
-            else:
-                desc = descriptor(description, int_range=value_range)
-            values[name] = self.declare_parameter(name, default, desc).value
-        return values
-
-    def _silent_ids(self) -> list[int]:
-        # An empty list has no type in ROS parameters (a YAML `[]` arrives as NOT_SET, a Python [] as a
-        # byte array), so the parameter is dynamically typed and checked here.
-        desc = ParameterDescriptor(
-            description="servo ids that execute instructions but never answer; [] = none",
-            dynamic_typing=True,
-        )
-        param = self.declare_parameter("silent_ids", [], desc)
-        if param.type_ == param.Type.NOT_SET:
-            return []
-        if param.type_ == param.Type.BYTE_ARRAY and len(param.value) == 0:
-            return []
-        if param.type_ != param.Type.INTEGER_ARRAY or not all(0 <= i <= 253 for i in param.value):
-            raise ValueError(f"parameter 'silent_ids' must be a list of servo ids 0..253, got {param.value!r}")
-        return list(param.value)
 
     def _on_vanish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.chain.vanish(self.vanish_duration_s)
