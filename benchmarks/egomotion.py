@@ -108,7 +108,7 @@ def node_latency(seconds: float) -> None:
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import Image
 
-    from bhr_perception.egomotion_node import IMAGE_QOS
+    from bhr_driver.node_utils import IMAGE_QOS
     from bhr_ws.graph import NodeGraph
 
     with NodeGraph(tempfile.mkdtemp(prefix="bhr-bench-")) as graph:

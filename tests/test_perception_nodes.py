@@ -17,7 +17,7 @@ from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import ImageMarker
 
-from bhr_perception.egomotion_node import IMAGE_QOS
+from bhr_driver.node_utils import IMAGE_QOS
 from bhr_ws.graph import GraphError
 
 pytestmark = pytest.mark.integration

@@ -16,22 +16,16 @@ import dataclasses
 import time
 from dataclasses import dataclass
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
-from bhr_driver.node_utils import StartupError, declare_parameters, run_node
+from bhr_driver.diagnostics import Status
+from bhr_driver.node_utils import IMAGE_QOS, DiagnosticsPublisher, StartupError, declare_parameters, run_node
 from bhr_driver.params import param
 from bhr_perception.egomotion import ESTIMATORS, EgomotionTracker
 from bhr_perception.image_conv import ImageConversionError, image_to_gray
-
-# The camera publishes RELIABLE with depth 5: a reliable subscriber of the same depth loses no frame to
-# the transport (a lost frame doubles the next frame's motion) and never queues more than 5.
-IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 @dataclass(frozen=True)
@@ -94,10 +88,9 @@ class EgomotionNode(Node):
             raise StartupError(f"invalid egomotion parameters: {exc}") from exc
 
         self._fixation_pub = self.create_publisher(PointStamped, "egomotion/fixation", 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self.create_subscription(Image, "camera/image_raw", self._on_image, IMAGE_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self.create_timer(diag_period, self._on_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.diagnostics = DiagnosticsPublisher(self, diag_period, self._health)
         self._bad_images = 0
         self._busy_s = 0.0
         self._last_inliers = 0
@@ -139,15 +132,14 @@ class EgomotionNode(Node):
         self.get_logger().info(response.message)
         return response
 
-    def _on_diagnostics(self) -> None:
+    def _health(self) -> list[Status]:
         counters = self.tracker.counters
-        status = DiagnosticStatus(name=f"{self.get_name()}: tracker", hardware_id="camera/image_raw")
         if counters.frames == 0:
-            status.level, status.message = DiagnosticStatus.STALE, "no image yet"
+            level, message = "stale", "no image yet"
         elif counters.skipped > 0.1 * counters.frames:
-            status.level, status.message = DiagnosticStatus.WARN, f"{counters.skipped} of {counters.frames} skipped"
+            level, message = "warn", f"{counters.skipped} of {counters.frames} skipped"
         else:
-            status.level, status.message = DiagnosticStatus.OK, f"{counters.frames} frames"
+            level, message = "ok", f"{counters.frames} frames"
         values = {
             "estimator": self.tracker.estimator,
             "frames": counters.frames,
@@ -161,11 +153,7 @@ class EgomotionNode(Node):
             "fixation_y": round(self.tracker.fixation[1], 3),
         }
         values.update({f"skipped: {reason}": n for reason, n in counters.skip_reasons.items()})
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status.append(status)
-        self._diag_pub.publish(array)
+        return [Status("tracker", "camera/image_raw", level, message, values)]
 
 
 def main(args: list[str] | None = None) -> None:

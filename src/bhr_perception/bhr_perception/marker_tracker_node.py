@@ -17,23 +17,59 @@ OpenCV scale H 0..180; red wraps at 0/180 and so needs two boxes), the blob gate
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 from builtin_interfaces.msg import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import ImageMarker
 
-from bhr_driver.node_utils import StartupError, descriptor, run_node
+from bhr_driver.node_utils import IMAGE_QOS, StartupError, declare_parameters, descriptor, run_node
+from bhr_driver.params import param
 from bhr_perception.image_conv import ImageConversionError, image_to_rgb
 from bhr_perception.markers import DEFAULT_COLORS, ColorSpec, Detection, MarkerTracker
 
-# Same as the camera's publisher (RELIABLE, depth 5).
-IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-
 # Outline colours for viewers (rqt_image_overlay and the like); unknown colour names draw white.
 _DISPLAY = {"red": (1.0, 0.0, 0.0), "green": (0.0, 1.0, 0.0), "blue": (0.0, 0.0, 1.0), "yellow": (1.0, 1.0, 0.0)}
+_HSV_TEXT = "HSV boxes of the colour, 6 integers each: h s v low, h s v high (H 0..180, S and V 0..255)"
+
+
+@dataclass(frozen=True)
+class MarkerTrackerParams:
+    """The tracker's parameters (config/marker_tracker.yaml), but for the per-colour ``<name>.hsv_ranges``."""
+
+    colors: list = param(
+        list(DEFAULT_COLORS), "Marker colour names; each needs <name>.hsv_ranges (red and green have defaults)"
+    )
+    min_area_px: int = param(60, "Smallest blob area counted as a marker (px)", value_range=(1, 10_000_000))
+    max_area_px: int = param(6000, "Largest blob area counted as a marker (px)", value_range=(1, 10_000_000))
+    max_jump_px: float = param(
+        80.0, "Largest centroid move between consecutive frames (px)", value_range=(0.1, 10000.0)
+    )
+    max_size_change: float = param(
+        0.35, "Largest relative size change between consecutive frames", value_range=(0.01, 100.0)
+    )
+    min_roundness: float = param(
+        0.3, "Least area / smallest-enclosing-circle area of a candidate", value_range=(0.0, 1.0)
+    )
+    start_roundness: float = param(0.6, "Least roundness of the blob that starts a new track", value_range=(0.0, 1.0))
+    open_px: int = param(3, "Morphological open kernel side (px; 0 or 1 = off)", value_range=(0, 99))
+    close_px: int = param(5, "Morphological close kernel side (px; 0 or 1 = off)", value_range=(0, 99))
+    distractor_memory_frames: int = param(
+        300, "Frames a static same-colour distractor stays excluded; 0 = off", value_range=(0, 1_000_000)
+    )
+
+    def __post_init__(self) -> None:
+        names = self.colors
+        if not names or len(set(names)) != len(names) or any(not n or "." in n for n in names):
+            raise StartupError(f"parameter colors: expected distinct non-empty names without '.', got {names}")
+
+    def tracker_settings(self) -> dict:
+        """The keyword arguments of :class:`MarkerTracker` besides the colours."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "colors"}
 
 
 class MarkerTrackerNode(Node):
@@ -41,71 +77,11 @@ class MarkerTrackerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("marker_tracker")
-        p = self.declare_parameter
-        names = list(
-            p(
-                "colors",
-                list(DEFAULT_COLORS),
-                descriptor("Marker colour names; each needs <name>.hsv_ranges (red and green have defaults)"),
-            ).value
-        )
-        if not names or len(set(names)) != len(names) or any(not n or "." in n for n in names):
-            raise StartupError(f"parameter colors: expected distinct non-empty names without '.', got {names}")
-        colors: dict[str, ColorSpec] = {}
-        for name in names:
-            key = f"{name}.hsv_ranges"
-            text = "HSV boxes of the colour, 6 integers each: h s v low, h s v high (H 0..180, S and V 0..255)"
-            if name in DEFAULT_COLORS:
-                value = p(key, DEFAULT_COLORS[name].flat(), descriptor(text)).value
-            else:
-                value = p(key, Parameter.Type.INTEGER_ARRAY, descriptor(text)).value
-                if value is None:
-                    raise StartupError(f"parameter {key}: required for colour {name!r} (no built-in range)")
-            try:
-                colors[name] = ColorSpec.from_flat(list(value))
-            except (TypeError, ValueError) as exc:
-                raise StartupError(f"parameter {key}: {exc}") from exc
-        settings = {
-            "min_area_px": p(
-                "min_area_px", 60, descriptor("Smallest blob area counted as a marker (px)", int_range=(1, 10_000_000))
-            ).value,
-            "max_area_px": p(
-                "max_area_px", 6000, descriptor("Largest blob area counted as a marker (px)", int_range=(1, 10_000_000))
-            ).value,
-            "max_jump_px": p(
-                "max_jump_px",
-                80.0,
-                descriptor("Largest centroid move between consecutive frames (px)", float_range=(0.1, 10000.0)),
-            ).value,
-            "max_size_change": p(
-                "max_size_change",
-                0.35,
-                descriptor("Largest relative size change between consecutive frames", float_range=(0.01, 100.0)),
-            ).value,
-            "min_roundness": p(
-                "min_roundness",
-                0.3,
-                descriptor("Least area / smallest-enclosing-circle area of a candidate", float_range=(0.0, 1.0)),
-            ).value,
-            "start_roundness": p(
-                "start_roundness",
-                0.6,
-                descriptor("Least roundness of the blob that starts a new track", float_range=(0.0, 1.0)),
-            ).value,
-            "open_px": p(
-                "open_px", 3, descriptor("Morphological open kernel side (px; 0 or 1 = off)", int_range=(0, 99))
-            ).value,
-            "close_px": p(
-                "close_px", 5, descriptor("Morphological close kernel side (px; 0 or 1 = off)", int_range=(0, 99))
-            ).value,
-            "distractor_memory_frames": p(
-                "distractor_memory_frames",
-                300,
-                descriptor("Frames a static same-colour distractor stays excluded; 0 = off", int_range=(0, 1_000_000)),
-            ).value,
-        }
+        params = declare_parameters(self, MarkerTrackerParams)
+        names = list(params.colors)
+        colors = {name: self._declare_colour(name) for name in names}
         try:
-            self.tracker = MarkerTracker(colors, **settings)
+            self.tracker = MarkerTracker(colors, **params.tracker_settings())
         except ValueError as exc:
             raise StartupError(f"invalid marker_tracker parameters: {exc}") from exc
         self._names = names
@@ -113,6 +89,20 @@ class MarkerTrackerNode(Node):
         self.create_subscription(Image, "camera/image_raw", self._on_image, IMAGE_QOS)
         self._bad_images = 0
         self.get_logger().info(f"tracking {', '.join(names)} markers on camera/image_raw")
+
+    def _declare_colour(self, name: str) -> ColorSpec:
+        """Declare ``<name>.hsv_ranges`` (a name only known at start-up, so not a dataclass field)."""
+        key = f"{name}.hsv_ranges"
+        if name in DEFAULT_COLORS:
+            value = self.declare_parameter(key, DEFAULT_COLORS[name].flat(), descriptor(_HSV_TEXT)).value
+        else:
+            value = self.declare_parameter(key, Parameter.Type.INTEGER_ARRAY, descriptor(_HSV_TEXT)).value
+            if value is None:
+                raise StartupError(f"parameter {key}: required for colour {name!r} (no built-in range)")
+        try:
+            return ColorSpec.from_flat(list(value))
+        except (TypeError, ValueError) as exc:
+            raise StartupError(f"parameter {key}: {exc}") from exc
 
     def _on_image(self, msg: Image) -> None:
         try:
