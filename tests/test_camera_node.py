@@ -12,7 +12,7 @@ from geometry_msgs.msg import PointStamped
 from sensor_msgs.msg import Image, JointState
 from visualization_msgs.msg import ImageMarker
 
-from bhr_perception.camera_node import image_qos
+from bhr_driver.node_utils import IMAGE_QOS
 from bhr_perception.image_conv import image_to_rgb
 
 pytestmark = pytest.mark.integration
@@ -49,7 +49,7 @@ def test_sim_crawl_follows_the_joints_in_sim_time_with_truth_on_the_same_stamps(
         "dynamixel_driver",
         {"port": "sim", "publish_clock": True, "real_time_factor": 2.0, "use_sim_time": True, "rate_hz": 50.0},
     )
-    images = ros_graph.probe.subscribe("camera/image_raw", Image, image_qos())
+    images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
     fixations = ros_graph.probe.subscribe("camera/sim/fixation", PointStamped)
     ros_graph.start("camera", {"source": "sim", "scene": "crawl", "rate_hz": 10.0, "use_sim_time": True})
     images.wait(3, timeout=40)
@@ -80,7 +80,7 @@ def test_sim_crawl_follows_the_joints_in_sim_time_with_truth_on_the_same_stamps(
 
 
 def test_sim_sit_publishes_marker_truth_with_the_image_stamps(ros_graph):
-    images = ros_graph.probe.subscribe("camera/image_raw", Image, image_qos())
+    images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
     markers = ros_graph.probe.subscribe("camera/sim/markers", ImageMarker, 20)
     # No joint states at all: the power-on pose (arms down) puts both hands low in the view.
     camera = ros_graph.start("camera", {"source": "sim", "scene": "sit", "rate_hz": 15.0, "red_distractor": True})
@@ -102,7 +102,7 @@ def test_sim_sit_publishes_marker_truth_with_the_image_stamps(ros_graph):
 
 def test_video_file_plays_to_the_end_and_exits_cleanly(ros_graph, tmp_path):
     frames = write_video(tmp_path / "clip.avi", 45)
-    images = ros_graph.probe.subscribe("camera/image_raw", Image, image_qos())
+    images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
     camera = ros_graph.start("camera", {"source": str(tmp_path / "clip.avi")})
     assert camera.popen.wait(timeout=40) == 0
     assert "after 45 frames" in camera.stderr()
@@ -116,7 +116,7 @@ def test_video_file_plays_to_the_end_and_exits_cleanly(ros_graph, tmp_path):
 
 def test_video_file_loops(ros_graph, tmp_path):
     write_video(tmp_path / "short.avi", 10, fps=30.0)
-    images = ros_graph.probe.subscribe("camera/image_raw", Image, image_qos())
+    images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
     camera = ros_graph.start("camera", {"source": str(tmp_path / "short.avi"), "loop": True})
     images.wait(25, timeout=40)  # more frames than the file holds
     assert camera.alive()
@@ -136,7 +136,7 @@ def test_unopenable_source_is_one_clear_error(ros_graph, source, named):
 
 def test_real_footage_plays_through_the_node(ros_graph, shared_data):
     video = shared_data / "video" / "vtest.avi"
-    images = ros_graph.probe.subscribe("camera/image_raw", Image, image_qos())
+    images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
     camera = ros_graph.start("camera", {"source": str(video)})
     got = images.wait(8, timeout=40)
     capture = cv2.VideoCapture(str(video))
