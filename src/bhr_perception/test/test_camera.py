@@ -12,15 +12,8 @@ import pytest
 
 from bhr_driver.params import StartupError, param_specs
 from bhr_driver.robot_model import RobotDescription
-from bhr_perception.camera import (
-    CameraParams,
-    DeviceReader,
-    FilePlayer,
-    SimulatedView,
-    open_capture,
-    parse_source,
-    power_on_pose,
-)
+from bhr_perception import camera
+from bhr_perception.camera import CameraParams, FilePlayer, SimulatedView
 from bhr_perception.render import Realism
 
 
@@ -34,16 +27,18 @@ def write_video(path, frames=3, fps=12.0):
 
 def test_source_names(tmp_path):
     video = write_video(tmp_path / "v.avi")
-    assert parse_source(" sim ") == ("sim", "sim")
-    assert parse_source("0") == ("device", 0)
-    assert parse_source(str(video)) == ("file", str(video))
+    assert camera.parse_source(" sim ") == ("sim", "sim")
+    assert camera.parse_source("0") == ("device", 0)
+    assert camera.parse_source(str(video)) == ("file", str(video))
     for bad, why in (("", "empty"), ("/dev/video99", "does not exist"), ("none.avi", "not found")):
         with pytest.raises(StartupError, match=f"parameter source: .*{why}"):
-            parse_source(bad)
+            camera.parse_source(bad)
 
 
 def test_a_file_plays_at_its_own_rate_in_rgb_and_ends(tmp_path):
-    player = FilePlayer(open_capture(str(write_video(tmp_path / "v.avi")), "file", 30.0), rate_hz=30.0, loop=False)
+    player = FilePlayer(
+        camera.open_capture(str(write_video(tmp_path / "v.avi")), "file", 30.0), rate_hz=30.0, loop=False
+    )
     assert player.own_rate and player.rate_hz == pytest.approx(12.0)
     frames = [player.next_rgb() for _ in range(4)]
     assert [f is None for f in frames] == [False, False, False, True]
@@ -53,7 +48,9 @@ def test_a_file_plays_at_its_own_rate_in_rgb_and_ends(tmp_path):
 
 
 def test_a_looping_file_starts_again(tmp_path):
-    player = FilePlayer(open_capture(str(write_video(tmp_path / "v.avi", frames=2)), "file", 30.0), 30.0, loop=True)
+    player = FilePlayer(
+        camera.open_capture(str(write_video(tmp_path / "v.avi", frames=2)), "file", 30.0), 30.0, loop=True
+    )
     assert all(player.next_rgb() is not None for _ in range(5))
     assert player.frames == 5
     player.release()
@@ -63,7 +60,7 @@ def test_an_unopenable_file_is_one_clear_error(tmp_path):
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"not a video")
     with pytest.raises(StartupError, match="parameter source: cannot open video file"):
-        open_capture(str(junk), "file", 30.0)
+        camera.open_capture(str(junk), "file", 30.0)
 
 
 class FakeDevice:
@@ -93,7 +90,9 @@ def test_a_device_faster_than_the_rate_is_thinned_and_a_stall_reported_once():
             done.set()
 
     device = FakeDevice(failures=31)
-    reader = DeviceReader(device, 20.0, stamp=time.monotonic, on_frame=on_frame, on_stall=stalls.append, name="dev")
+    reader = camera.DeviceReader(
+        device, 20.0, stamp=time.monotonic, on_frame=on_frame, on_stall=stalls.append, name="dev"
+    )
     assert done.wait(10.0)
     reader.release()
     assert stalls == ["dev delivers no frames; still trying"]
@@ -113,7 +112,7 @@ def test_params_defaults_and_realism():
 def test_the_simulated_view_follows_known_finite_joints():
     view = SimulatedView(CameraParams())
     start = dict(view.angles)
-    assert start == power_on_pose(RobotDescription.load())  # until the first joint states
+    assert start == camera.power_on_pose(RobotDescription.load())  # until the first joint states
     assert view.follow(["r_elbow", "tail", "l_elbow"], [0.3, 1.0, math.nan]) == ["tail"]
     assert view.follow(["tail"], [2.0]) == []  # reported once
     assert view.angles["r_elbow"] == 0.3 and view.angles["l_elbow"] == start["l_elbow"]
