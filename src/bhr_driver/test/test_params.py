@@ -1,4 +1,4 @@
-"""Parameters declared from a dataclass: descriptors, ranges, choices, empty arrays, overrides."""
+"""Parameters declared from a dataclass (ranges, choices, empty arrays, overrides); progress and diagnostics."""
 
 from __future__ import annotations
 
@@ -7,13 +7,21 @@ from dataclasses import dataclass
 
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
-from bhr_driver.node_utils import PROGRESS_QOS, ProgressReporter, StartupError, declare_parameters
+from bhr_driver.diagnostics import Status
+from bhr_driver.node_utils import (
+    PROGRESS_QOS,
+    DiagnosticsPublisher,
+    ProgressReporter,
+    StartupError,
+    declare_parameters,
+)
 from bhr_driver.params import check_value, param, param_specs
 from bhr_ws.graph import DomainLease
 
@@ -126,6 +134,34 @@ def test_progress_is_logged_and_published_latched(ros_context):
         while len(got) < 2 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         assert got == ["trial 1/20", "trial 2/20"]
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+        node.destroy_node()
+
+
+def test_diagnostics_are_published_from_ros_free_statuses(ros_context):
+    node = make_node(ros_context, [("use_sim_time", True)])  # no /clock: only a steady timer fires
+    listener = Node("diagnostics_listener", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        statuses = [
+            Status("bus", "loop://", "ok", "fine", {"cycles": 3}),
+            Status("r_elbow", "loop://#id5", "stale", ""),
+        ]
+        DiagnosticsPublisher(node, 0.1, lambda: statuses)
+        got = []
+        listener.create_subscription(DiagnosticArray, "/diagnostics", got.append, 10)
+        executor.add_node(node)
+        executor.add_node(listener)
+        deadline = time.monotonic() + 20.0
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        bus, elbow = got[0].status
+        assert (bus.name, bus.hardware_id, bus.message) == ("param_check: bus", "loop://", "fine")
+        assert bus.level == DiagnosticStatus.OK
+        assert [(kv.key, kv.value) for kv in bus.values] == [("cycles", "3")]
+        assert (elbow.name, elbow.level) == ("param_check: r_elbow", DiagnosticStatus.STALE)
     finally:
         executor.shutdown()
         listener.destroy_node()
