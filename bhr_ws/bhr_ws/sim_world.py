@@ -18,9 +18,9 @@ import yaml
 
 from bhr_driver import sim
 from bhr_driver.bus import ServoBus
-from bhr_driver.driver_node import ChainSettings, ServoChain
 from bhr_driver.robot_model import RobotDescription, find_config
 from bhr_driver.sim.chain import ManualClock, SimChain, SimConfig, load_sim_config
+from bhr_driver.sync_loop import ChainSettings, ServoChain
 from bhr_driver.transport import SerialTransport
 from bhr_learning.stage1.babbling import DESIGNS, BabblingData, babbling_references, validated_choice
 from bhr_perception.egomotion import EgomotionTracker
@@ -121,7 +121,7 @@ def simulate_babbling(
     """Babble offline in the simulated world and return what the robot would have recorded.
 
     Every step: the references of :func:`~bhr_learning.stage1.babbling.babbling_references` go to the driver's
-    :class:`~bhr_driver.driver_node.ServoChain` (joint names of ``robot``), one bus cycle writes them and reads
+    :class:`~bhr_driver.sync_loop.ServoChain` (joint names of ``robot``), one bus cycle writes them and reads
     every servo (real Protocol 1.0 bytes over ``bhrsim://`` to a :class:`~bhr_driver.sim.SimChain` on a
     :class:`~bhr_driver.sim.ManualClock`), the crawl camera renders the view from the chain's *physical*
     joint angles, the egomotion tracker updates the fixation point, and the clock advances by ``period``.
@@ -166,7 +166,7 @@ def simulate_babbling(
     ------
     ValueError
         For an unknown design or estimator (listing the valid ones).
-    bhr_driver.driver_node.DriverError
+    bhr_driver.sync_loop.DriverError
         If the simulated servos cannot be started.
     """
     validated_choice("babbling design", design, DESIGNS)

@@ -17,7 +17,6 @@ import time
 from dataclasses import dataclass
 
 import rclpy
-from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -25,7 +24,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32
 
-from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, run_node
+from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, run_node, steady_timer
 from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, DESIGNS, BabblingRun, babbling_joints, plan_babbling
@@ -104,7 +103,7 @@ class Babbler(Node):
         self._done_pub = self.create_publisher(Bool, "babble/done", DONE_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joint_states, 10)
         self.create_timer(p.period_s / TICKS_PER_STEP, self._on_tick)
-        self._wait_log = self.create_timer(5.0, self._log_waiting, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._wait_log = steady_timer(self, 5.0, self._log_waiting)
         self.get_logger().info(
             f"babbling {', '.join(self._names)}: design {p.design}, amplitude {p.amplitude:g} rad, {p.trials} trials "
             f"x {p.steps} steps every {p.period_s:g} s, seed {p.seed}; waiting for joint_states"
