@@ -75,7 +75,7 @@ def test_rehearsal_repeats_the_motions_that_lost_a_hand(ros_graph, stage2_run, t
     print("rehearsed:", rehearsal, "scored lost steps:", report["lost_markers"])
     assert rehearsal["lost_fraction"] == 0.0
     # dtw.json says which settings planned and scored the matrix: the one given and the defaults.
-    from bhr_imitation.imitation import VIEW_TILT_DEG
+    from bhr_imitation.planning import VIEW_TILT_DEG
 
     settings = report["settings"]
     assert settings["rehearse_lost_fraction"] == 0.0 and settings["view_tilt_deg"] == VIEW_TILT_DEG, settings

@@ -1,15 +1,16 @@
 """Stage 3 replayed offline on run folders: what-if runs of the imitation without the node graph.
 
 ``python -m bhr_ws.replay RUN [RUN ...] [options]`` plans the imitation from each run folder's stage-2 files
-and demonstrations exactly as the ``imitator`` node does (:mod:`bhr_imitation.imitation`), renders every
-commanded pose in the simulated sit world (:class:`bhr_perception.render.SitRenderer`, noise-free frames),
-finds the markers with the real tracker (:class:`bhr_perception.markers.MarkerTracker`, reset per motion),
-and scores the executed trajectories into the Table-3 matrix. It takes about 5 s a folder against about
+and demonstrations and runs it with the ``imitator`` node's own runner (:class:`bhr_imitation.runner.ImitationRunner`)
+on a simulated clock: every commanded step's pose is rendered in the simulated sit world
+(:class:`bhr_perception.render.SitRenderer`, noise-free frames), the markers are found with the real tracker
+(:class:`bhr_perception.markers.MarkerTracker`, reset per motion) and the runner samples, rehearses and scores
+the executed trajectories into the Table-3 matrix. It takes about 5 s a folder against about
 25 s for ``bhr demo --stage 3``, so settings can be compared over many folders; the price is that each
 commanded pose counts as reached (no servo dynamics, no camera latency), so the node graph remains the
 measurement of record.
 
-Prints per folder the matrix and each motion's margin (:func:`bhr_imitation.imitation.table3_margins`: the
+Prints per folder the matrix and each motion's margin (:func:`bhr_imitation.table3.table3_margins`: the
 nearest other entry of its row or column over its diagonal, - 1; Table 3 holds when all are positive), and
 at the end how many folders held. ``--json PATH`` writes everything. Options mirror the imitator's
 parameters (``config/imitator.yaml``).
@@ -29,23 +30,12 @@ from typing import Any
 import numpy as np
 
 from bhr_imitation.dtw import NORMALISATIONS, SCOPES
-from bhr_imitation.imitation import (
-    COLOURS,
-    REHEARSAL_ROUNDS,
-    SEEN_WEIGHT,
-    SIZE_MAPS,
-    SIZE_WEIGHT,
-    VIEW_TILT_DEG,
-    ImitationError,
-    MarkerLog,
-    Rehearsal,
-    executed_trajectory,
-    load_stage2,
-    prepare_imitation,
-    read_demonstrations,
-    score_imitation,
-    table3_checks,
-)
+from bhr_imitation.features import COLOURS, ImitationError
+from bhr_imitation.planning import SIZE_MAPS, VIEW_TILT_DEG
+from bhr_imitation.refine import SEEN_WEIGHT, SIZE_WEIGHT
+from bhr_imitation.rehearsal import REHEARSAL_ROUNDS
+from bhr_imitation.runner import ImitationRunner, ImitatorParams, load_imitation
+from bhr_imitation.table3 import Table3File
 
 #: The standard demonstrations' files in a run folder (written there by the imitator).
 DEMO_FOLDER = "demonstrations"
@@ -65,6 +55,23 @@ class ReplaySettings:
     seed: int = 0
     rehearse_lost_fraction: float = 0.5
     rehearsal_rounds: int = REHEARSAL_ROUNDS
+
+    def imitator_params(self, files: list[Path]) -> ImitatorParams:
+        """The imitator's parameters for these settings; markers are stamped exactly at their step's sample time."""
+        return ImitatorParams(
+            bvh_files=[str(f) for f in files],
+            view_tilt_deg=self.view_tilt_deg,
+            size_weight=self.size_weight,
+            seen_weight=self.seen_weight,
+            size_map=self.size_map,
+            refine_steps=self.refine_steps,
+            dtw_normalisation=self.normalisation,
+            dtw_scope=self.scope,
+            seed=self.seed,
+            rehearse_lost_fraction=self.rehearse_lost_fraction,
+            rehearsal_rounds=self.rehearsal_rounds,
+            marker_tolerance_s=1e-6,
+        )
 
 
 def demonstration_files(run: Path, bvh: list[Path] | None, seed: int, scratch: Path) -> list[Path]:
@@ -94,63 +101,38 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
     from bhr_perception.markers import MarkerTracker
     from bhr_perception.render import SitRenderer
 
-    demos = read_demonstrations(files, scale="cm", view_tilt_deg=settings.view_tilt_deg)
-    stage2 = load_stage2(
-        run,
-        refine_steps=settings.refine_steps,
-        seed=settings.seed,
-        size_weight=settings.size_weight,
-        seen_weight=settings.seen_weight,
-    )
-    prep = prepare_imitation(demos, stage2, size_map=settings.size_map)
+    params = settings.imitator_params(files)
+    prep, stage2 = load_imitation(params, run, run)
     renderer, tracker = SitRenderer(), MarkerTracker()
-
-    def execute(plans: list) -> list:
-        # One log for all motions, one after the other, as the imitator keeps it: a marker hidden for a whole
-        # motion is then held where it was last seen (and counted lost), not an error.
-        log, offset, starts = MarkerLog(), 0.0, []
-        for plan in plans:
-            tracker.reset()
-            starts.append(offset)
-            for t, angles in zip(plan.times, plan.joint_angles, strict=True):
-                found = tracker.update(renderer.render(dict(zip(plan.joint_names, angles, strict=True))).image)
-                for colour in COLOURS:
-                    m = found.get(colour)
-                    log.add(offset + float(t), colour, None if m is None else (m.x, m.y, m.size))
-            offset += float(plan.times[-1]) + 1.0
-        return [
-            executed_trajectory(log, start + plan.times, tolerance_s=1e-6, label=label)
-            for label, plan, start in zip(prep.labels, plans, starts, strict=True)
-        ]
-
-    plans = list(prep.plans)
-    executed = execute(plans)
-    # The imitator's rehearsal: motions that lost a hand for most of their steps, planned again away from every
-    # pose where it was lost so far, up to rehearsal_rounds times.
-    rehearsal = Rehearsal(settings.rehearse_lost_fraction, settings.rehearsal_rounds)
-    while replanned := rehearsal.next_round(demos, stage2, plans, executed, prep.labels, size_map=settings.size_map):
-        for i, plan in replanned.items():
-            plans[i] = plan
-        executed = execute(plans)
+    t, period = 0.0, params.period_s
+    # The frames of a step come exactly at its sample time, so the tail never needs to wait.
+    runner = ImitationRunner(prep, stage2, params, wall_clock=lambda: t, tail_timeout_s=0.0)
+    runner.start(t)
+    while not runner.done:
+        tick = runner.command(t)
+        if tick.motion:
+            tracker.reset()  # a motion starts
+        if tick.command is not None:
+            runner.observe_joints(tick.command)  # each commanded pose counts as reached
+        if tick.step is not None:
+            found = tracker.update(renderer.render(dict(zip(runner.joint_names, tick.command, strict=True))).image)
+            for colour in COLOURS:
+                m = found.get(colour)
+                runner.observe_marker(t + period, colour, None if m is None else (m.x, m.y, m.size))
+        t += period
     position_error = {}
-    for label, plan, run_ in zip(prep.labels, plans, executed, strict=True):
+    for label, plan, run_ in zip(runner.labels, runner.plans, runner.executed, strict=True):
         err = np.linalg.norm((run_.features - plan.targets).reshape(-1, 2, 3)[:, :, :2], axis=2)
         position_error[label] = {c: float(np.median(err[:, k])) for k, c in enumerate(COLOURS)}
-    scores = score_imitation(
-        [e.features for e in executed],
-        [p.targets for p in plans],
-        prep.labels,
-        scope=settings.scope,
-        normalisation=settings.normalisation,
-    )
+    record = Table3File.build(runner.preparation, runner.executed, runner.scores())
     return {
         "run": str(run),
-        "labels": prep.labels,
-        "matrix": scores.matrix.tolist(),
-        **table3_checks(scores.matrix, prep.labels),
-        "lost_markers": {label: e.lost_counts for label, e in zip(prep.labels, executed, strict=True)},
+        "labels": record.labels,
+        "matrix": record.matrix.tolist(),
+        **record.checks(),
+        "lost_markers": record.lost_markers,
         "median_position_error_px": position_error,
-        "rehearsal": rehearsal.motions,
+        "rehearsal": runner.rehearsal.motions,
     }
 
 

@@ -52,7 +52,7 @@ from urllib.parse import quote
 
 import yaml
 
-from bhr_imitation import imitation as _imitation
+from bhr_imitation import table3 as _imitation
 from bhr_learning import stage1 as _stage1
 
 __all__ = [

@@ -11,14 +11,22 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bhr_imitation import imitation as im
+from bhr_imitation import rehearsal
+from bhr_imitation.arms import assign_arms, choose_drives, read_limbs
 from bhr_imitation.demos import demo_bvh, write_demos
-from bhr_imitation.retarget import LIMIT_POINT_NAMES
+from bhr_imitation.execution import ExecutedTrajectory, MarkerLog, executed_trajectory
+from bhr_imitation.features import FEATURES, ImitationError
+from bhr_imitation.planning import command_velocities, prepare_imitation, read_demonstrations
+from bhr_imitation.refine import AVOID_RADIUS, PonnetInverseModel
+from bhr_imitation.rehearsal import lost_poses, rehearsal_plans, to_rehearse
+from bhr_imitation.retarget import LIMIT_POINT_NAMES, ImitationPlan
+from bhr_imitation.stage2_inputs import Stage2Model, load_stage2
+from bhr_imitation.table3 import figure_groups, score_imitation, table3_checks, table3_margins, write_results
 
 
 # -- executed trajectory ---------------------------------------------------------------------------------------
-def log_of(red: list, green: list) -> im.MarkerLog:
-    log = im.MarkerLog()
+def log_of(red: list, green: list) -> MarkerLog:
+    log = MarkerLog()
     for colour, rows in (("red", red), ("green", green)):
         for t, value in rows:
             log.add(t, colour, value)
@@ -30,7 +38,7 @@ def test_nearest_frame_within_tolerance_and_lost_steps_interpolated():
     green = [(0.01, (1, 1, 1)), (0.11, (2, 2, 2)), (0.21, (3, 3, 3)), (0.31, (4, 4, 4))]
     log = log_of(red, green)
     log.add(0.05, "blue", (0, 0, 0))  # a colour stage 3 does not use is ignored
-    run = im.executed_trajectory(log, np.array([0.0, 0.1, 0.2, 0.3, 0.5]), tolerance_s=0.06)
+    run = executed_trajectory(log, np.array([0.0, 0.1, 0.2, 0.3, 0.5]), tolerance_s=0.06)
     # Step 0.2: the nearest red frame reported the marker lost -> interpolated between steps 0.1 and 0.3.
     # Step 0.5: no frame within 0.06 s -> lost, held at the last seen value.
     np.testing.assert_allclose(
@@ -43,26 +51,26 @@ def test_nearest_frame_within_tolerance_and_lost_steps_interpolated():
 
 def test_ties_go_to_the_earlier_frame_and_order_does_not_matter():
     log = log_of([(0.2, (5, 5, 5)), (0.0, (1, 1, 1))], [(0.1, (0, 0, 0))])
-    run = im.executed_trajectory(log, np.array([0.1]), tolerance_s=0.15)
+    run = executed_trajectory(log, np.array([0.1]), tolerance_s=0.15)
     assert run.features[0, :3].tolist() == [1, 1, 1]
 
 
 def test_a_marker_never_seen_is_an_error_naming_it():
     log = log_of([(0.0, (1, 1, 1))], [(0.0, None), (0.1, None)])
-    with pytest.raises(im.ImitationError, match=r"green marker was never seen during push"):
-        im.executed_trajectory(log, np.array([0.0, 0.1]), tolerance_s=0.05, label="push")
+    with pytest.raises(ImitationError, match=r"green marker was never seen during push"):
+        executed_trajectory(log, np.array([0.0, 0.1]), tolerance_s=0.05, label="push")
 
 
 def test_a_marker_hidden_for_the_whole_motion_is_held_where_last_seen_and_counted():
     # Green seen at (5, 6, 7) before the motion, then reported lost at every frame of it.
     log = log_of([(1.0, (1, 1, 1)), (1.1, (2, 2, 2))], [(0.5, (5, 6, 7)), (1.0, None), (1.1, None)])
-    executed = im.executed_trajectory(log, np.array([1.0, 1.1]), tolerance_s=0.05, label="pull")
+    executed = executed_trajectory(log, np.array([1.0, 1.1]), tolerance_s=0.05, label="pull")
     np.testing.assert_array_equal(executed.features[:, 3:], [[5, 6, 7], [5, 6, 7]])
     assert executed.lost_counts == {"red": 0, "green": 2}
 
 
 def test_command_velocities_reach_the_target_in_one_period():
-    speed = im.command_velocities([1.0, 0.0, 0.5, 0.2], [0.5, 0.0, math.nan, 0.2 - 10.0], 0.125, ceiling=6.0)
+    speed = command_velocities([1.0, 0.0, 0.5, 0.2], [0.5, 0.0, math.nan, 0.2 - 10.0], 0.125, ceiling=6.0)
     np.testing.assert_allclose(speed, [4.0, 0.1, 6.0, 6.0])  # 0.5 rad in 0.125 s; at least the floor; capped
 
 
@@ -70,7 +78,7 @@ def test_command_velocities_reach_the_target_in_one_period():
 def test_table3_checks_on_a_hand_made_matrix():
     labels = ["a", "b", "c"]
     matrix = np.array([[1.0, 2.0, 3.0], [0.5, 1.5, 4.0], [3.0, 3.0, 2.0]])
-    checks = im.table3_checks(matrix, labels)
+    checks = table3_checks(matrix, labels)
     assert checks["nearest"] == {"a": "a", "b": "a", "c": "c"}
     assert checks["diagonal_is_row_minimum"] == {"a": True, "b": False, "c": True}
     assert checks["diagonal_is_column_minimum"] == {"a": False, "b": True, "c": True}
@@ -78,7 +86,7 @@ def test_table3_checks_on_a_hand_made_matrix():
     assert checks["off_diagonal_range"] == [0.5, 4.0]
     # a: nearest other 0.5 (its column) -> 0.5 / 1 - 1; b: 0.5 (its row) / 1.5 - 1; c: 3 / 2 - 1.
     assert checks["margins"] == pytest.approx({"a": -0.5, "b": -2 / 3, "c": 0.5})
-    assert np.isnan(im.table3_margins(np.array([[1.0]])))[0]
+    assert np.isnan(table3_margins(np.array([[1.0]])))[0]
 
 
 @pytest.mark.parametrize(
@@ -91,7 +99,7 @@ def test_table3_checks_on_a_hand_made_matrix():
     ],
 )
 def test_figure_groups(labels, expected):
-    assert im.figure_groups(labels) == expected
+    assert figure_groups(labels) == expected
 
 
 # -- a stub inverse model through prepare, score and write ---------------------------------------------------------
@@ -105,7 +113,7 @@ class LinearInverse:
         return np.asarray(targets) / 1000.0
 
 
-def stub_stage2(tmp_path: Path, with_samples: bool = True) -> im.Stage2Model:
+def stub_stage2(tmp_path: Path, with_samples: bool = True) -> Stage2Model:
     # Robot limit points: each hand's box in image px (right hand on the right), sizes 40..60.
     right = [[300, 250, 50], [600, 200, 45], [450, 20, 40], [500, 470, 60]]
     left = [[20, 200, 45], [340, 250, 50], [190, 20, 40], [140, 470, 60]]
@@ -116,7 +124,7 @@ def stub_stage2(tmp_path: Path, with_samples: bool = True) -> im.Stage2Model:
             np.column_stack([rng.uniform(300, 600, 50), rng.uniform(20, 470, 50), rng.uniform(35, 70, 50)]),
             np.column_stack([rng.uniform(20, 340, 50), rng.uniform(20, 470, 50), rng.uniform(35, 70, 50)]),
         )
-    return im.Stage2Model(
+    return Stage2Model(
         tmp_path, LinearInverse(), np.array(right + left, float), np.full(6, -2.0), np.full(6, 2.0), "test", samples
     )
 
@@ -124,11 +132,11 @@ def stub_stage2(tmp_path: Path, with_samples: bool = True) -> im.Stage2Model:
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     folder = tmp_path_factory.mktemp("demos")
-    return im.read_demonstrations(write_demos(folder, seed=3), scale="cm")
+    return read_demonstrations(write_demos(folder, seed=3), scale="cm")
 
 
 def test_prepare_fits_once_over_all_demonstrations(demos, tmp_path):
-    prep = im.prepare_imitation(demos, stub_stage2(tmp_path))
+    prep = prepare_imitation(demos, stub_stage2(tmp_path))
     assert prep.labels == ["push", "pull", "lift-left", "lift-right"]
     assert prep.human_points.shape == (8, 3) and math.isfinite(prep.retargeting.residual_px)
     for demo, plan in zip(demos, prep.plans, strict=True):
@@ -139,7 +147,7 @@ def test_prepare_fits_once_over_all_demonstrations(demos, tmp_path):
     robot = np.concatenate(stub_stage2(tmp_path).workspace_samples)[:, 2]
     mapped = prep.retargeting.size_gain * np.array([sizes.min(), sizes.max()]) + prep.retargeting.size_offset
     np.testing.assert_allclose(mapped, np.percentile(robot, [5, 95]))
-    fitted = im.prepare_imitation(demos, stub_stage2(tmp_path), size_map="limit_points")
+    fitted = prepare_imitation(demos, stub_stage2(tmp_path), size_map="limit_points")
     assert fitted.retargeting.size_gain == pytest.approx(fitted.size_fit[0])
 
 
@@ -149,10 +157,10 @@ def test_local_size_map_asks_only_for_sizes_seen_near_each_position(demos, tmp_p
     rng = np.random.default_rng(4)
     x = rng.uniform(300, 600, 400)
     right = np.column_stack([x, rng.uniform(20, 470, 400), np.where(x < 450, 30, 60) + rng.uniform(0, 2, 400)])
-    stage2 = im.Stage2Model(**{**stage2.__dict__, "workspace_samples": (right, stage2.workspace_samples[1])})
+    stage2 = Stage2Model(**{**stage2.__dict__, "workspace_samples": (right, stage2.workspace_samples[1])})
     # A level view (no tilt) keeps the right hand's targets long on either side of x = 450.
-    level = im.read_demonstrations([d.path for d in demos], scale="cm", view_tilt_deg=0.0)
-    prep = im.prepare_imitation(level, stage2, size_map="local")
+    level = read_demonstrations([d.path for d in demos], scale="cm", view_tilt_deg=0.0)
+    prep = prepare_imitation(level, stage2, size_map="local")
     targets = np.vstack([plan.targets for plan in prep.plans])
     assert np.all(targets[:, 2] >= 30 - 1e-9) and np.all(targets[:, 2] <= 62 + 1e-9)
     far_left, far_right = targets[:, 0] < 400, targets[:, 0] > 500
@@ -161,33 +169,33 @@ def test_local_size_map_asks_only_for_sizes_seen_near_each_position(demos, tmp_p
     assert np.median(targets[far_left, 2]) <= 32 and np.median(targets[far_right, 2]) >= 60
     assert np.all(targets[far_left, 2] < 45) and np.all(targets[far_right, 2] > 45)
     # The global range map asks for the same sizes anywhere: some far-left steps get sizes never seen there.
-    ranged = np.vstack([plan.targets for plan in im.prepare_imitation(level, stage2, size_map="range").plans])
+    ranged = np.vstack([plan.targets for plan in prepare_imitation(level, stage2, size_map="range").plans])
     assert np.any(ranged[ranged[:, 0] < 400, 2] > 32)
 
 
 def test_targets_outside_the_workspace_are_clamped_and_counted(demos, tmp_path):
     stage2 = stub_stage2(tmp_path, with_samples=False)
     tiny = (np.array([[440, 240, 45], [460, 260, 55]], float), np.array([[180, 240, 45], [200, 260, 55]], float))
-    prep = im.prepare_imitation(demos, im.Stage2Model(**{**stage2.__dict__, "workspace_samples": tiny}))
+    prep = prepare_imitation(demos, Stage2Model(**{**stage2.__dict__, "workspace_samples": tiny}))
     for plan in prep.plans:
         assert sum(plan.clamped.values()) > 0
         assert np.all(plan.targets[:, 0] >= 440 - 1e-9) and np.all(plan.targets[:, 0] <= 460 + 1e-9)
 
 
 def test_score_and_write_results(demos, tmp_path):
-    prep = im.prepare_imitation(demos, stub_stage2(tmp_path))
+    prep = prepare_imitation(demos, stub_stage2(tmp_path))
     rng = np.random.default_rng(1)
     executed = []
     for plan in prep.plans:
-        log = im.MarkerLog()
+        log = MarkerLog()
         for t, row in zip(plan.times, plan.targets, strict=True):
             noisy = row + rng.normal(0, 2.0, 6)
             log.add(t, "red", noisy[:3])
             log.add(t, "green", None if t == plan.times[2] else noisy[3:])
-        executed.append(im.executed_trajectory(log, plan.times, tolerance_s=0.01))
-    scores = im.score_imitation([e.features for e in executed], [p.targets for p in prep.plans], prep.labels)
-    report = im.write_results(tmp_path / "out", prep, executed, scores, extra={"note": "stub"})
-    assert report["every_diagonal_is_minimum"], np.round(scores.matrix, 2)
+        executed.append(executed_trajectory(log, plan.times, tolerance_s=0.01))
+    scores = score_imitation([e.features for e in executed], [p.targets for p in prep.plans], prep.labels)
+    report = write_results(tmp_path / "out", prep, executed, scores, extra={"note": "stub"})
+    assert report.every_diagonal_is_minimum, np.round(scores.matrix, 2)
     saved = json.loads((tmp_path / "out" / "dtw.json").read_text())
     for key in (
         "labels", "matrix", "matrix_pooled", "matrix_series", "nearest", "every_diagonal_is_minimum", "study_table3",
@@ -210,22 +218,22 @@ def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
     from bhr_learning.ponnet import Ponnet
 
     joints = [f"j{k}" for k in range(6)]
-    inverse = Ponnet(list(im.FEATURES), joints, hidden=8, seed=1)
+    inverse = Ponnet(list(FEATURES), joints, hidden=8, seed=1)
     inverse.output_std = np.full(6, 10.0)  # untrained: outputs of several rad, so clamping shows
-    forward = Ponnet(joints, list(im.FEATURES), hidden=8, seed=2)
+    forward = Ponnet(joints, list(FEATURES), hidden=8, seed=2)
     lower, upper = np.full(6, -0.5), np.full(6, 0.5)
     targets = np.random.default_rng(0).normal(size=(12, 6))
-    plain = im.PonnetInverseModel(inverse, lower, upper, refine_steps=0)
+    plain = PonnetInverseModel(inverse, lower, upper, refine_steps=0)
     q0 = plain.joint_angles(targets)
     assert plain.last_clamped > 0 and np.all(q0 >= lower) and np.all(q0 <= upper)
-    refined = im.PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=100, smoothness=0.0)
+    refined = PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=100, smoothness=0.0)
     q1 = refined.joint_angles(targets)
     assert np.all(q1 >= lower) and np.all(q1 <= upper)
     error = lambda q: np.mean((forward.predict(q) - targets) ** 2)  # noqa: E731
     assert error(q1) < error(q0)
     np.testing.assert_array_equal(q1, refined.joint_angles(targets))  # same inputs, same joints
-    with pytest.raises(im.ImitationError, match="forward model"):
-        im.PonnetInverseModel(inverse, lower, upper, refine_steps=10)
+    with pytest.raises(ImitationError, match="forward model"):
+        PonnetInverseModel(inverse, lower, upper, refine_steps=10)
 
 
 def test_size_weight_trades_the_size_error_for_x_and_y():
@@ -233,22 +241,22 @@ def test_size_weight_trades_the_size_error_for_x_and_y():
     from bhr_learning.ponnet import Ponnet
 
     joints = [f"j{k}" for k in range(6)]
-    inverse = Ponnet(list(im.FEATURES), joints, hidden=8, seed=1)
-    forward = Ponnet(joints, list(im.FEATURES), hidden=8, seed=2)
+    inverse = Ponnet(list(FEATURES), joints, hidden=8, seed=1)
+    forward = Ponnet(joints, list(FEATURES), hidden=8, seed=2)
     lower, upper = np.full(6, -1.0), np.full(6, 1.0)
     reachable = forward.predict(np.random.default_rng(3).uniform(-0.5, 0.5, (10, 6)))
     targets = reachable.copy()
     targets[:, [2, 5]] += 3.0 * forward.output_std[[2, 5]]  # three spreads off: out of reach
     out = {}
     for weight in (1.0, 0.1):
-        model = im.PonnetInverseModel(
+        model = PonnetInverseModel(
             inverse, lower, upper, forward=forward, refine_steps=150, smoothness=0.0, size_weight=weight
         )
         z = (forward.predict(model.joint_angles(targets)) - targets) / forward.output_std
         out[weight] = (np.abs(z[:, [0, 1, 3, 4]]).mean(), np.abs(z[:, [2, 5]]).mean())
     assert out[0.1][0] < out[1.0][0] and out[0.1][1] > out[1.0][1], out
     with pytest.raises(ValueError, match="size_weight"):
-        im.PonnetInverseModel(inverse, lower, upper, forward=forward, size_weight=-1.0)
+        PonnetInverseModel(inverse, lower, upper, forward=forward, size_weight=-1.0)
 
 
 def test_common_scale_keeps_a_barely_moving_size_small():
@@ -258,14 +266,14 @@ def test_common_scale_keeps_a_barely_moving_size_small():
     t = np.linspace(0, 1, 30)
     human = [np.column_stack([100 * t, 0 * t, 30 + 0 * t]), np.column_stack([100 * t**3, 0 * t, 30 + 0 * t])]
     robot = [h + np.column_stack([rng.normal(0, 1, 30), rng.normal(0, 1, 30), rng.normal(0, 1.5, 30)]) for h in human]
-    common = im.score_imitation(robot, human, ["a", "b"])
-    per_axis = im.score_imitation(robot, human, ["a", "b"], normalisation="zscore")
+    common = score_imitation(robot, human, ["a", "b"])
+    per_axis = score_imitation(robot, human, ["a", "b"], normalisation="zscore")
     assert common.normalisation == "common" and per_axis.normalisation == "zscore"
     ratio = lambda m: min(m[0, 1], m[1, 0]) / max(m[0, 0], m[1, 1])  # noqa: E731
     # Each robot motion nearest its own demonstration with the common scale, not with per-axis z-scores.
     assert ratio(common.matrix) > 1.1 and ratio(per_axis.matrix) < 1.0, (common.matrix, per_axis.matrix)
     with pytest.raises(ValueError, match="normalisation"):
-        im.score_imitation(robot, human, ["a", "b"], normalisation="l2")
+        score_imitation(robot, human, ["a", "b"], normalisation="l2")
 
 
 def test_rehearsal_picks_motions_that_lost_a_hand_and_the_poses_to_avoid():
@@ -273,42 +281,41 @@ def test_rehearsal_picks_motions_that_lost_a_hand_and_the_poses_to_avoid():
 
     def run(lost_red, lost_green):
         lost = np.column_stack([lost_red, lost_green]).astype(bool)
-        return im.ExecutedTrajectory(times, np.zeros((4, 6)), lost)
+        return ExecutedTrajectory(times, np.zeros((4, 6)), lost)
 
     executed = [run([0, 0, 0, 0], [0, 1, 0, 0]), run([1, 1, 1, 0], [0, 0, 0, 0]), run([0, 0, 0, 0], [0, 0, 0, 0])]
-    assert im.to_rehearse(executed, 0.5) == [1]  # red lost 3 of 4 steps
-    assert im.to_rehearse(executed, 0.0) == [0, 1]
-    assert im.to_rehearse(executed, 0.75) == []
+    assert to_rehearse(executed, 0.5) == [1]  # red lost 3 of 4 steps
+    assert to_rehearse(executed, 0.0) == [0, 1]
+    assert to_rehearse(executed, 0.75) == []
     plans = [
-        im.ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2) + 10 * k, ("a", "b"), {})
-        for k in range(3)
+        ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2) + 10 * k, ("a", "b"), {}) for k in range(3)
     ]
-    poses = im.lost_poses(plans, executed)
+    poses = lost_poses(plans, executed)
     np.testing.assert_array_equal(poses["green"], [[2.0, 3.0]])
     np.testing.assert_array_equal(poses["red"], [[10.0, 11.0], [12.0, 13.0], [14.0, 15.0]])
 
 
 def test_a_second_rehearsal_avoids_the_poses_lost_in_every_earlier_pass(monkeypatch):
     times = np.arange(4) * 0.125
-    plan = im.ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2), ("a", "b"), {})
-    repeat = im.ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2) + 100, ("a", "b"), {})
-    lost_first = im.ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[1, 0], [1, 0], [1, 0], [0, 0]], bool))
-    lost_again = im.ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[0, 0], [1, 0], [1, 0], [1, 0]], bool))
+    plan = ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2), ("a", "b"), {})
+    repeat = ImitationPlan(times, np.zeros((4, 6)), np.arange(8.0).reshape(4, 2) + 100, ("a", "b"), {})
+    lost_first = ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[1, 0], [1, 0], [1, 0], [0, 0]], bool))
+    lost_again = ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[0, 0], [1, 0], [1, 0], [1, 0]], bool))
     seen = {}
 
     def replan(demonstrations, stage2, size_map):
         seen["avoid"] = stage2.inverse.avoid
         return SimpleNamespace(plans=["replanned"])
 
-    monkeypatch.setattr(im, "prepare_imitation", replan)
+    monkeypatch.setattr(rehearsal, "prepare_imitation", replan)
     stage2 = SimpleNamespace(inverse=SimpleNamespace(avoid=None))
     # The repeat lost the hand again: planned once more, away from where it was lost in both passes.
-    out = im.rehearsal_plans([], stage2, [repeat], [lost_again], 0.5, earlier=[(plan, lost_first)])
+    out = rehearsal_plans([], stage2, [repeat], [lost_again], 0.5, earlier=[(plan, lost_first)])
     assert out == {0: "replanned"} and stage2.inverse.avoid is None
     np.testing.assert_array_equal(seen["avoid"]["red"], [[102, 103], [104, 105], [106, 107], [0, 1], [2, 3], [4, 5]])
     assert seen["avoid"]["green"].size == 0
     # A repeat that kept its hands in view is not rehearsed again.
-    assert im.rehearsal_plans([], stage2, [repeat], [lost_first], 0.75, earlier=[(plan, lost_first)]) == {}
+    assert rehearsal_plans([], stage2, [repeat], [lost_first], 0.75, earlier=[(plan, lost_first)]) == {}
 
 
 def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
@@ -316,17 +323,17 @@ def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
-    arms = im.assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
-    inverse = Ponnet(list(im.FEATURES), ARM_JOINTS, hidden=8, seed=1)
+    arms = assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
+    inverse = Ponnet(list(FEATURES), ARM_JOINTS, hidden=8, seed=1)
     lower, upper = np.full(6, -1.0), np.full(6, 1.0)
-    model = im.PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0)
+    model = PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0)
     targets = np.tile([0.3, -0.2, 0.1, -0.3, 0.2, 0.1], (5, 1))
     free = model.joint_angles(targets)
     model.avoid = {"red": free[:1], "green": np.zeros((0, 6))}  # where the first step put the right arm
     kept_away = model.joint_angles(targets)
     span = upper - lower
     distance = np.linalg.norm((kept_away[:, RIGHT] - free[0, RIGHT]) / span[RIGHT], axis=1)
-    assert distance.min() > 0.8 * im.AVOID_RADIUS, distance
+    assert distance.min() > 0.8 * AVOID_RADIUS, distance
     # The green limb had nothing to avoid: it stays where it was.
     np.testing.assert_allclose(kept_away[:, LEFT], free[:, LEFT], atol=1e-3)
 
@@ -351,7 +358,7 @@ class WiredForward:
                 red, green = (LEFT, RIGHT) if swap else (RIGHT, LEFT)
                 return torch.cat([torch.tanh(z[:, red] @ self.a), torch.tanh(z[:, green] @ self.a)], dim=1)
 
-        self.input_names, self.output_names = tuple(ARM_JOINTS), im.FEATURES
+        self.input_names, self.output_names = tuple(ARM_JOINTS), FEATURES
         self.input_mean, self.input_std = np.zeros(6), np.ones(6)
         self.output_mean, self.output_std = np.zeros(6), np.ones(6)
         self.network = Wired()
@@ -361,34 +368,34 @@ def test_limbs_from_the_body_schema_else_the_robot_description(tmp_path):
     from bhr_driver.robot_model import RobotDescription
 
     robot = RobotDescription.load()
-    limbs, source = im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    limbs, source = read_limbs(tmp_path, robot, ARM_JOINTS)
     assert source == "robot description arms"
     assert limbs == (tuple(robot.arms["right"].joints), tuple(robot.arms["left"].joints))
     # Stage 1's limbs are motor ids (config/robot.yaml: 1, 3, 5 = the right arm), in the schema's order.
     (tmp_path / "body_schema.yaml").write_text(
         "body_schema:\n  limbs:\n  - {name: limb_1, motors: [2, 4, 6]}\n  - {name: limb_2, motors: [1, 3, 5]}\n"
     )
-    limbs, source = im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    limbs, source = read_limbs(tmp_path, robot, ARM_JOINTS)
     assert source == "body_schema.yaml (stage 1)"
     assert limbs == (
         ("l_shoulder_pitch", "l_shoulder_roll", "l_elbow"),
         ("r_shoulder_pitch", "r_shoulder_roll", "r_elbow"),
     )
     (tmp_path / "body_schema.yaml").write_text("body_schema:\n  limbs:\n  - {name: all, motors: [1, 2, 3, 4, 5, 6]}\n")
-    with pytest.raises(im.ImitationError, match=r"1 limb.*one limb per hand"):
-        im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    with pytest.raises(ImitationError, match=r"1 limb.*one limb per hand"):
+        read_limbs(tmp_path, robot, ARM_JOINTS)
     (tmp_path / "body_schema.yaml").write_text("body_schema:\n  limbs:\n  - {name: a, motors: [1, 99]}\n")
-    with pytest.raises(im.ImitationError, match=r"motor id\(s\) \[99\]"):
-        im.read_limbs(tmp_path, robot, ARM_JOINTS)
+    with pytest.raises(ImitationError, match=r"motor id\(s\) \[99\]"):
+        read_limbs(tmp_path, robot, ARM_JOINTS)
 
 
 def test_which_limb_drives_which_marker_is_found_from_the_forward_model():
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
     samples = np.random.default_rng(0).uniform(-1, 1, size=(40, 6))
-    straight = im.assign_arms(WiredForward(), limbs, samples, source="test")
+    straight = assign_arms(WiredForward(), limbs, samples, source="test")
     assert straight.drives == {"red": 0, "green": 1} and "Jacobian" in straight.samples
     # Wired the other way round (the red marker on the left hand), the model says so.
-    swapped = im.assign_arms(WiredForward(swap=True), limbs, samples, source="test")
+    swapped = assign_arms(WiredForward(swap=True), limbs, samples, source="test")
     assert swapped.drives == {"red": 1, "green": 0}
     assert swapped.sensitivity[0, 0] == 0.0 and swapped.sensitivity[0, 1] > 0.1
 
@@ -400,7 +407,7 @@ def test_observed_samples_decide_over_the_forward_model():
     q = rng.uniform(-1, 1, size=(60, 6))
     mix = np.array([[200.0, 30.0, 2.0], [-40.0, 150.0, 1.0], [60.0, 90.0, -3.0]])
     features = np.hstack([q[:, RIGHT] @ mix, q[:, LEFT] @ mix]) + rng.normal(0, 2.0, (60, 6))
-    arms = im.assign_arms(WiredForward(swap=True), limbs, q, source="test", samples_source="60 rows", observed=features)
+    arms = assign_arms(WiredForward(swap=True), limbs, q, source="test", samples_source="60 rows", observed=features)
     assert arms.drives == {"red": 0, "green": 1} and arms.samples == "60 rows, linear fit"
     # Standardised, each marker's own arm explains nearly everything, the other arm nothing.
     assert arms.sensitivity[0, 0] > 0.9 and arms.sensitivity[1, 1] > 0.9
@@ -410,15 +417,15 @@ def test_observed_samples_decide_over_the_forward_model():
 def test_the_limb_to_marker_assignment_is_one_to_one_and_must_be_clear():
     # A real run's Jacobian effects: the right arm largest for both markers; one to one, right -> red wins,
     # but only by 6.04 / 5.25 = 1.15, too close to call.
-    drives, ratio = im.choose_drives(np.array([[3.217, 2.218], [3.034, 2.826]]))
+    drives, ratio = choose_drives(np.array([[3.217, 2.218], [3.034, 2.826]]))
     assert drives == {"red": 0, "green": 1} and ratio == pytest.approx(6.043 / 5.252)
-    drives, ratio = im.choose_drives(np.array([[0.31, 1.33], [1.63, 0.42]]))
+    drives, ratio = choose_drives(np.array([[0.31, 1.33], [1.63, 0.42]]))
     assert drives == {"red": 1, "green": 0} and ratio == pytest.approx(2.96 / 0.73)
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
     q = np.random.default_rng(3).uniform(-1, 1, size=(60, 6))
     same = np.hstack([q[:, RIGHT] + q[:, LEFT]] * 2)  # each marker moved alike by both arms
-    with pytest.raises(im.ImitationError, match="cannot tell which limb moves which hand"):
-        im.assign_arms(WiredForward(), limbs, q, source="test", observed=same)
+    with pytest.raises(ImitationError, match="cannot tell which limb moves which hand"):
+        assign_arms(WiredForward(), limbs, q, source="test", observed=same)
 
 
 @pytest.mark.parametrize("refine_steps", [0, 60])
@@ -427,21 +434,21 @@ def test_decoupled_inverse_keeps_the_left_arm_when_only_the_right_target_changes
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
-    arms = im.assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
-    inverse = Ponnet(list(im.FEATURES), ARM_JOINTS, hidden=8, seed=1)  # untrained: every output sees every input
+    arms = assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
+    inverse = Ponnet(list(FEATURES), ARM_JOINTS, hidden=8, seed=1)  # untrained: every output sees every input
     lower, upper = np.full(6, -1.0), np.full(6, 1.0)
     targets = np.random.default_rng(1).uniform(-0.5, 0.5, size=(15, 6))
     moved = targets.copy()
     moved[:, :3] += 0.4  # the red (right-hand) target only
     kwargs = {"forward": forward, "refine_steps": refine_steps, "smoothness": 0.1}
-    decoupled = im.PonnetInverseModel(inverse, lower, upper, arms=arms, **kwargs)
+    decoupled = PonnetInverseModel(inverse, lower, upper, arms=arms, **kwargs)
     before, after = decoupled.joint_angles(targets), decoupled.joint_angles(moved)
     np.testing.assert_array_equal(before[:, LEFT], after[:, LEFT])
     assert np.abs(before[:, RIGHT] - after[:, RIGHT]).max() > 1e-3
-    coupled = im.PonnetInverseModel(inverse, lower, upper, **kwargs)
+    coupled = PonnetInverseModel(inverse, lower, upper, **kwargs)
     assert np.abs(coupled.joint_angles(targets)[:, LEFT] - coupled.joint_angles(moved)[:, LEFT]).max() > 1e-3
     if refine_steps:
-        plain = im.PonnetInverseModel(inverse, lower, upper, arms=arms, forward=forward, refine_steps=0)
+        plain = PonnetInverseModel(inverse, lower, upper, arms=arms, forward=forward, refine_steps=0)
         error = lambda q: np.mean((forward.network(torch_of(q)).numpy() - moved) ** 2)  # noqa: E731
         assert error(after) < error(plain.joint_angles(moved))
 
@@ -489,23 +496,23 @@ def _no_hands() -> str:
 def test_bad_bvh_is_one_error_naming_the_file(tmp_path, make, expected):
     path = tmp_path / "bad_motion.bvh"
     path.write_text(make())
-    with pytest.raises(im.ImitationError, match=expected) as info:
-        im.read_demonstrations([path])
+    with pytest.raises(ImitationError, match=expected) as info:
+        read_demonstrations([path])
     assert "bad_motion.bvh" in str(info.value) and "\n" not in str(info.value).strip()
 
 
 def test_missing_bvh_file_and_bad_scale(tmp_path):
-    with pytest.raises(im.ImitationError, match=r"nowhere\.bvh: no such BVH file"):
-        im.read_demonstrations([tmp_path / "nowhere.bvh"])
-    with pytest.raises(im.ImitationError, match="scale"):
-        im.read_demonstrations([tmp_path / "x.bvh"], scale="furlong")
-    with pytest.raises(im.ImitationError, match="no BVH files"):
-        im.read_demonstrations([])
+    with pytest.raises(ImitationError, match=r"nowhere\.bvh: no such BVH file"):
+        read_demonstrations([tmp_path / "nowhere.bvh"])
+    with pytest.raises(ImitationError, match="scale"):
+        read_demonstrations([tmp_path / "x.bvh"], scale="furlong")
+    with pytest.raises(ImitationError, match="no BVH files"):
+        read_demonstrations([])
 
 
 def test_missing_stage2_files_say_to_run_stage_2(tmp_path):
-    with pytest.raises(im.ImitationError, match=r"ponnet_inverse.json.*run stage 2 first"):
-        im.load_stage2(tmp_path)
-    with pytest.raises(im.ImitationError, match=r"does not exist; run stage 2 first"):
-        im.load_stage2(tmp_path / "absent")
+    with pytest.raises(ImitationError, match=r"ponnet_inverse.json.*run stage 2 first"):
+        load_stage2(tmp_path)
+    with pytest.raises(ImitationError, match=r"does not exist; run stage 2 first"):
+        load_stage2(tmp_path / "absent")
     assert len(LIMIT_POINT_NAMES) == 8

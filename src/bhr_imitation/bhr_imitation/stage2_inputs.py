@@ -1,0 +1,242 @@
+"""What stage 3 takes from a run folder: stage 2's models, limit points, limits and explored samples.
+
+:func:`load_stage2` reads ``ponnet_inverse.*`` (and ``ponnet_forward.*``), ``limit_points.yaml``, ``limits.yaml``
+(else the robot description's software limits), the explored samples (``exploration_samples.csv``,
+``ponnet_validation.csv``) and, with the arms decoupled, stage 1's limbs; a missing file is one
+:class:`~bhr_imitation.features.ImitationError` saying to run stage 2 first. See docs/design.md, "Stage 3: imitation".
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bhr_imitation.arms import ArmAssignment, assign_arms, read_limbs
+from bhr_imitation.features import FEATURES, ImitationError
+from bhr_imitation.refine import SEEN_WEIGHT, SIZE_WEIGHT, PonnetInverseModel
+
+__all__ = ["FORWARD_FILES", "SAMPLE_FILES", "STAGE2_FILES", "Stage2Model", "load_stage2"]
+
+
+#: Files of a run folder that stage 3 needs (and the forward model when the inverse is refined).
+STAGE2_FILES = ("ponnet_inverse.json", "ponnet_inverse.safetensors", "limit_points.yaml")
+FORWARD_FILES = ("ponnet_forward.json", "ponnet_forward.safetensors")
+
+
+#: Joint samples drawn from the forward model's training statistics when ponnet_validation.csv is absent.
+SENSITIVITY_SAMPLES = 256
+
+
+@dataclass(frozen=True)
+class Stage2Model:
+    """What stage 3 takes from a run folder; see :func:`load_stage2`.
+
+    Attributes
+    ----------
+    run_dir
+        The folder read.
+    inverse
+        The inverse model (joints clamped to :attr:`lower` / :attr:`upper`).
+    robot_points
+        (8, 3) the robot's limit points ``[x, y, s]`` (px) in :data:`bhr_imitation.retarget.LIMIT_POINT_NAMES`
+        order.
+    lower, upper
+        Joint limits used (rad), in :attr:`inverse` joint order.
+    limits_source
+        ``"limits.yaml (learned)"`` or ``"robot description"``.
+    workspace_samples
+        (right (N, 3), left (N, 3)) observed marker samples from ``ponnet_validation.csv``, or None.
+    arms
+        Which limb drives which hand (:func:`assign_arms`), or None when the arms are not decoupled.
+    """
+
+    run_dir: Path
+    inverse: PonnetInverseModel
+    robot_points: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    limits_source: str
+    workspace_samples: tuple[np.ndarray, np.ndarray] | None
+    arms: ArmAssignment | None = None
+
+
+def _stage2_missing(run_dir: Path, names: Sequence[str]) -> None:
+    if not run_dir.is_dir():
+        raise ImitationError(f"run folder {run_dir} does not exist; run stage 2 first (bhr demo --stage 2)")
+    missing = [n for n in names if not (run_dir / n).is_file()]
+    if missing:
+        raise ImitationError(
+            f"{run_dir}: missing stage-2 output {', '.join(missing)}; run stage 2 first "
+            "(bhr demo --stage 2, or learner stage2 --bag BAG --out DIR)"
+        )
+
+
+def load_stage2(
+    run_dir: str | os.PathLike[str],
+    *,
+    robot_description: str | os.PathLike[str] | None = None,
+    refine_steps: int = 200,
+    smoothness: float = 0.1,
+    seed: int = 0,
+    decouple_arms: bool = True,
+    size_weight: float = SIZE_WEIGHT,
+    seen_weight: float = SEEN_WEIGHT,
+) -> Stage2Model:
+    """Load a run folder's stage-2 outputs (see this module's docstring).
+
+    Parameters
+    ----------
+    run_dir
+        Folder holding ``ponnet_inverse.*``, ``limit_points.yaml`` (and ``ponnet_forward.*`` when
+        ``refine_steps > 0``; ``limits.yaml`` and ``ponnet_validation.csv`` when present).
+    robot_description
+        Robot description for the software limits when ``limits.yaml`` is absent (default config/robot.yaml).
+    refine_steps, smoothness, seed, size_weight, seen_weight
+        See :class:`PonnetInverseModel`; the seen poses are ``exploration_samples.csv``'s joints (else
+        ``ponnet_validation.csv``'s; neither: no seen-pose term).
+    decouple_arms
+        Find the limbs (:func:`read_limbs`: stage 1's ``body_schema.yaml``, else the robot description's arms)
+        and which marker each drives (:func:`assign_arms`), and imitate with the arms decoupled (needs
+        ``ponnet_forward.*``); False = the coupled inverse.
+
+    Raises
+    ------
+    ImitationError
+        A file is missing (named, with "run stage 2 first"), damaged or does not fit the others.
+    """
+    from bhr_driver.robot_model import RobotDescription, RobotDescriptionError
+    from bhr_learning.exploration import LimitsError, read_limit_points, read_limits
+    from bhr_learning.ponnet import Ponnet, PonnetFileError
+
+    run = Path(run_dir)
+    need_forward = bool(refine_steps) or decouple_arms
+    _stage2_missing(run, STAGE2_FILES + (FORWARD_FILES if need_forward else ()))
+    try:
+        inverse = Ponnet.load(run / "ponnet_inverse")
+        forward = Ponnet.load(run / "ponnet_forward") if need_forward else None
+        robot_points = read_limit_points(run / "limit_points.yaml")
+    except (PonnetFileError, LimitsError) as exc:
+        raise ImitationError(str(exc)) from None
+    names = list(inverse.output_names)
+    if forward is not None and list(forward.input_names) != names:
+        raise ImitationError(
+            f"{run}: PONNET forward takes {list(forward.input_names)}, but the inverse commands {names}"
+        )
+    robot = None
+    if decouple_arms or not (run / "limits.yaml").is_file():
+        try:
+            robot = RobotDescription.load(robot_description or None)
+        except (OSError, RobotDescriptionError) as exc:
+            raise ImitationError(str(exc)) from None
+    limits_path = run / "limits.yaml"
+    if limits_path.is_file():
+        try:
+            learned = read_limits(limits_path)
+        except LimitsError as exc:
+            raise ImitationError(str(exc)) from None
+        missing = [n for n in names if n not in learned.names]
+        if missing:
+            raise ImitationError(f"{limits_path}: no limits for joint(s) {', '.join(missing)} of the PONNET inverse")
+        lower_all, upper_all = learned.explore_bounds()
+        order = [learned.names.index(n) for n in names]
+        lower, upper, source = lower_all[order], upper_all[order], "limits.yaml (learned)"
+    else:
+        by_name = {j.name: j for j in robot.joints}
+        missing = [n for n in names if n not in by_name]
+        if missing:
+            raise ImitationError(f"the robot description has no joint(s) {', '.join(missing)} of the PONNET inverse")
+        lower = np.array([by_name[n].min for n in names])
+        upper = np.array([by_name[n].max for n in names])
+        source = "robot description"
+    arms = None
+    if decouple_arms:
+        limbs, limbs_source = read_limbs(run, robot, names)
+        samples, observed, samples_source = _joint_samples(run, forward, lower, upper, seed)
+        arms = assign_arms(
+            forward, limbs, samples, source=limbs_source, samples_source=samples_source, observed=observed
+        )
+    model = PonnetInverseModel(
+        inverse,
+        lower,
+        upper,
+        forward=forward,
+        refine_steps=refine_steps,
+        smoothness=smoothness,
+        seed=seed,
+        arms=arms,
+        size_weight=size_weight,
+        seen=_seen_poses(run, names),
+        seen_weight=seen_weight,
+    )
+    return Stage2Model(run, model, robot_points, lower, upper, source, _workspace_samples(run), arms)
+
+
+#: Files with explored samples (joints + features), most rows first.
+SAMPLE_FILES = ("exploration_samples.csv", "ponnet_validation.csv")
+
+
+def _sample_rows(run: Path, columns: Sequence[str]) -> tuple[np.ndarray, str] | None:
+    """Finite rows of ``columns`` from the first of :data:`SAMPLE_FILES` that has them all, or None."""
+    for name in SAMPLE_FILES:
+        path = run / name
+        if not path.is_file():
+            continue
+        try:
+            with path.open(encoding="utf-8") as handle:
+                header = handle.readline().strip().split(",")
+            if not all(c in header for c in columns):
+                continue
+            rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)[:, [header.index(c) for c in columns]]
+        except (OSError, ValueError, IndexError) as exc:
+            raise ImitationError(f"{path}: cannot read the explored samples ({exc})") from None
+        return rows[np.isfinite(rows).all(axis=1)], name
+    return None
+
+
+def _seen_poses(run: Path, names: Sequence[str]) -> np.ndarray | None:
+    found = _sample_rows(run, names)
+    return found[0] if found is not None and len(found[0]) else None
+
+
+def _joint_samples(
+    run: Path, forward: Any, lower: np.ndarray, upper: np.ndarray, seed: int
+) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """Explored samples for :func:`assign_arms`: ``(joints, observed features or None, description)``.
+
+    ``exploration_samples.csv``'s (else ``ponnet_validation.csv``'s) joints and marker features when it has
+    them for at least 4 rows per fitted coefficient (joints + intercept); else :data:`SENSITIVITY_SAMPLES`
+    poses drawn (seeded) from a normal distribution with the forward model's training mean and standard
+    deviation per joint, clipped to the limits, without features (the forward model's Jacobian is used).
+    """
+    names = list(forward.input_names)
+    found = _sample_rows(run, [*names, *FEATURES])
+    if found is not None and len(found[0]) >= 4 * (len(names) + 1):
+        rows, name = found
+        return rows[:, : len(names)], rows[:, len(names) :], f"{len(rows)} explored samples of {name}"
+    rng = np.random.default_rng(seed)
+    drawn = rng.normal(forward.input_mean, forward.input_std, size=(SENSITIVITY_SAMPLES, len(names)))
+    source = f"{SENSITIVITY_SAMPLES} poses drawn from PONNET forward's training statistics"
+    return np.clip(drawn, lower, upper), None, source
+
+
+def _workspace_samples(run: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    path = run / "ponnet_validation.csv"
+    if not path.is_file():
+        return None
+    try:
+        with path.open(encoding="utf-8") as handle:
+            header = handle.readline().strip().split(",")
+        rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        columns = [header.index(f) for f in FEATURES]
+    except (OSError, ValueError) as exc:
+        raise ImitationError(f"{path}: cannot read the observed marker features ({exc})") from None
+    features = rows[:, columns]
+    features = features[np.isfinite(features).all(axis=1)]
+    if len(features) < 4:
+        return None  # too few to bound a workspace: fall back to the limit points
+    return features[:, :3], features[:, 3:]
