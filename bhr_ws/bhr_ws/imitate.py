@@ -12,7 +12,6 @@ dies), stops every child on the way out (Ctrl-C included) and returns the parsed
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 import time
@@ -22,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from bhr_imitation.table3 import Table3File, Table3FileError
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signals
 
 #: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
@@ -136,8 +136,8 @@ def run_imitator(
         raise ImitationRunError(f"the imitator exited with {code}: {detail}")
     report_path = Path(out) / "dtw.json"
     try:
-        return json.loads(report_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
+        return Table3File.read(report_path).to_dict()
+    except Table3FileError as exc:
         raise ImitationRunError(f"the imitator exited 0 but {report_path} is unreadable ({exc})") from None
 
 

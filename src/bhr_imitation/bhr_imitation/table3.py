@@ -405,9 +405,11 @@ class Table3File:
         """Parse a dtw.json object; raises :class:`Table3FileError` naming ``where`` when it does not fit."""
         if not isinstance(data, Mapping):
             raise Table3FileError(f"{where}: expected a JSON object, got {type(data).__name__}")
-        labels, raw = data.get("labels"), data.get("matrix")
+        labels = data.get("labels")
         if not (isinstance(labels, list) and labels and all(isinstance(v, str) for v in labels)):
             raise Table3FileError(f"{where}: 'labels' must be a non-empty list of motion labels, got {labels!r}")
+        if "matrix" not in data:
+            raise Table3FileError(f"{where}: no 'matrix'")
         matrices = {}
         for key in [k for k in data if k.startswith("matrix_")] + ["matrix"]:
             try:
@@ -419,8 +421,6 @@ class Table3File:
                     f"{where}: {key!r} has shape {values.shape}, expected {len(labels)} x {len(labels)} for {labels}"
                 )
             matrices[key] = values
-        if raw is None:
-            raise Table3FileError(f"{where}: no 'matrix'")
         known = {f.name for f in dataclasses.fields(cls)} - {"labels", "matrix", "matrices", "extra"}
         fields = {k: v for k, v in data.items() if k in known}
         fields.setdefault("normalisation", OLD_NORMALISATION)

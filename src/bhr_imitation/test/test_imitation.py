@@ -21,7 +21,16 @@ from bhr_imitation.refine import AVOID_RADIUS, PonnetInverseModel
 from bhr_imitation.rehearsal import lost_poses, rehearsal_plans, to_rehearse
 from bhr_imitation.retarget import LIMIT_POINT_NAMES, ImitationPlan
 from bhr_imitation.stage2_inputs import Stage2Model, load_stage2
-from bhr_imitation.table3 import figure_groups, score_imitation, table3_checks, table3_margins, write_results
+from bhr_imitation.table3 import (
+    TABLE3_VERSION,
+    Table3File,
+    Table3FileError,
+    figure_groups,
+    score_imitation,
+    table3_checks,
+    table3_margins,
+    write_results,
+)
 
 
 # -- executed trajectory ---------------------------------------------------------------------------------------
@@ -211,6 +220,39 @@ def test_score_and_write_results(demos, tmp_path):
     np.testing.assert_allclose(np.array([r[1:] for r in rows[1:]], float), scores.matrix, atol=1e-6)
     for name in ("figure35.png", "figure36.png", "figure37.png", "trajectory_lift-left.csv"):
         assert (tmp_path / "out" / name).stat().st_size > 0, name
+
+
+def test_dtw_json_reads_back_as_written_and_older_files_still_read(demos, tmp_path):
+    prep = prepare_imitation(demos, stub_stage2(tmp_path))
+    executed = [
+        ExecutedTrajectory(plan.times, plan.targets + 1.0, np.zeros((len(plan.times), 2), bool)) for plan in prep.plans
+    ]
+    scores = score_imitation([e.features for e in executed], [p.targets for p in prep.plans], prep.labels)
+    run = {"run_dir": "RUN", "period_s": 0.125, "rehearsal": {"rounds": 1}, "settings": {"seed": 0}}
+    written = write_results(tmp_path / "out", prep, executed, scores, extra={"note": "stub"}, **run)
+    saved = json.loads((tmp_path / "out" / "dtw.json").read_text())
+    assert saved["version"] == TABLE3_VERSION and saved["run_dir"] == "RUN" and saved["note"] == "stub"
+    assert "marker_tolerance_s" not in saved  # not given: not written
+    read = Table3File.read(tmp_path / "out")
+    assert read.to_dict() == saved == written.to_dict()
+    np.testing.assert_array_equal(read.matrices["series"], scores.matrix_other)
+    assert read.checks() == table3_checks(scores.matrix, prep.labels)
+    # A file from before the version and normalisation keys (per-axis z-scores then), with a key of its own.
+    old = {k: v for k, v in saved.items() if k not in ("version", "normalisation")} | {"retargeting_residual_px": 3}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    older = Table3File.read(tmp_path / "old.json")
+    assert older.version == 0 and older.normalisation == "zscore" and older.extra["retargeting_residual_px"] == 3
+    for broken, expected in (
+        ({"matrix": [[1.0]]}, "'labels'"),
+        ({"labels": ["a", "b"], "matrix": [[1.0, 2.0]]}, "expected 2 x 2"),
+        ({"labels": ["a"]}, "no 'matrix'"),
+    ):
+        (tmp_path / "bad.json").write_text(json.dumps(broken))
+        with pytest.raises(Table3FileError, match=expected):
+            Table3File.read(tmp_path / "bad.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(Table3FileError, match=r"bad\.json: cannot read"):
+        Table3File.read(tmp_path / "bad.json")
 
 
 # -- the PONNET adapter ----------------------------------------------------------------------------------------------
