@@ -59,9 +59,10 @@ class PonnetInverseModel:
     Attributes
     ----------
     avoid : dict, optional
-        Colour -> (N, J) joint angles where that hand was lost (a rehearsal, :func:`lost_poses`); the
-        refinement then pays ``AVOID_WEIGHT * max(0, AVOID_RADIUS - d)**2`` per step for the limb that drives
-        it, ``d`` its distance to the nearest such pose. None (default) = nothing to avoid.
+        Colour -> (N, J) joint angles where that hand was lost (a rehearsal,
+        :func:`~bhr_imitation.rehearsal.lost_poses`); the refinement then pays
+        ``AVOID_WEIGHT * max(0, AVOID_RADIUS - d)**2`` per step for the limb that drives it, ``d`` its distance to
+        the nearest such pose. None (default) = nothing to avoid.
     seed : int
         Seeds torch inside the refinement (Adam itself is deterministic; kept for bit-for-bit repeats).
     arms : ArmAssignment, optional

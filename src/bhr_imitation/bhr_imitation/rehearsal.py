@@ -58,8 +58,8 @@ def rehearsal_plans(
 
     They are planned as :func:`prepare_imitation` plans them, with the refinement kept away from every pose where a
     hand was lost in ``executed`` and in the ``earlier`` passes (plan, what it executed) of a previous rehearsal
-    (:func:`lost_poses`, :attr:`PonnetInverseModel.avoid`); ``fraction`` >= 1 never rehearses. Returns motion
-    index -> plan (empty when nothing is to be rehearsed).
+    (:func:`lost_poses`, :attr:`~bhr_imitation.refine.PonnetInverseModel.avoid`); ``fraction`` >= 1 never
+    rehearses. Returns motion index -> plan (empty when nothing is to be rehearsed).
     """
     again = to_rehearse(executed, fraction)
     if not again:
