@@ -11,7 +11,7 @@ Subcommands:
     Scans a servo bus (real or simulated) and prints every servo that answers, ROS-free: the first
     thing to run when a real robot is plugged in.
 ``bhr bag info|play|recover``
-    Inspects, replays and repairs the rosbag2 MCAP bags the recorder writes (bhr_learning.bag_cli).
+    Inspects, replays and repairs the rosbag2 MCAP bags the recorder writes (bhr_learning.bags.cli).
 ``bhr dtw FILE...``
     Prints the DTW matrix between the hand trajectories of BVH files (bhr_imitation.cli).
 """
@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 
 from bhr_imitation.cli import add_dtw_parser
-from bhr_learning.bag_cli import add_bag_parser
+from bhr_learning.bags.cli import add_bag_parser
 from bhr_ws.imitate import add_imitate_parser
 
 

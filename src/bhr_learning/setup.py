@@ -19,7 +19,7 @@ setup(
     entry_points={
         # Executables are added here as the package's nodes land (see DESIGN.md section 3).
         "console_scripts": [
-            "recorder = bhr_learning.recorder_node:main",
+            "recorder = bhr_learning.bags.recorder_node:main",
             "babbler = bhr_learning.babbler_node:main",
             "learner = bhr_learning.learner_node:main",
             "explorer = bhr_learning.explorer_node:main",

@@ -17,7 +17,6 @@ from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError, StreamReader
 from rosbags.typesys import Stores, get_typestore
 
-from bhr_learning import bag_cli
 from bhr_learning.bags import (
     BagError,
     BagWriter,
@@ -28,7 +27,10 @@ from bhr_learning.bags import (
     recover_bag,
     topic_spec,
 )
-from bhr_learning.mcap_file import McapWriter, scan_mcap
+from bhr_learning.bags import cli as bag_cli
+from bhr_learning.bags.mcap_records import CHUNK_HEAD
+from bhr_learning.bags.mcap_scan import scan_mcap
+from bhr_learning.bags.mcap_writer import McapWriter
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -217,8 +219,6 @@ def test_truncated_anywhere_recovers_every_whole_chunk_before_the_cut(tmp_path):
 def scan_counts(path: Path) -> list[int]:
     """Messages per chunk, in file order (through the scanner)."""
     counts: list[int] = []
-    from bhr_learning.mcap_file import _CHUNK_HEAD
-
     data = path.read_bytes()
     pos = 8
     while True:
@@ -226,9 +226,9 @@ def scan_counts(path: Path) -> list[int]:
         if op == 0x0F:
             return counts
         if op == 0x06:
-            _s, _e, usize, _crc = _CHUNK_HEAD.unpack_from(data, pos + 9)
-            (clen,) = struct.unpack_from("<I", data, pos + 9 + _CHUNK_HEAD.size)
-            q = pos + 9 + _CHUNK_HEAD.size + 4 + clen + 8
+            _s, _e, usize, _crc = CHUNK_HEAD.unpack_from(data, pos + 9)
+            (clen,) = struct.unpack_from("<I", data, pos + 9 + CHUNK_HEAD.size)
+            q = pos + 9 + CHUNK_HEAD.size + 4 + clen + 8
             n, end = 0, q + usize
             while q < end:
                 inner_op, inner_len = struct.unpack_from("<BQ", data, q)

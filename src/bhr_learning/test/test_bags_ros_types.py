@@ -10,7 +10,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from bhr_learning.bags import qos_profile
-from bhr_learning.ros_types import MessageTypeError, message_class, playback_qos, qos_to_bag, recording_qos
+from bhr_learning.bags.ros_types import MessageTypeError, message_class, playback_qos, qos_to_bag, recording_qos
 
 
 def test_message_class_by_type_name():

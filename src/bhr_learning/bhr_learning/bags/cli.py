@@ -18,6 +18,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bhr_learning.bags.common import BagError
+from bhr_learning.bags.info import bag_info
+from bhr_learning.bags.player import PlayError, PlayOptions, parse_remaps, play_bag
+from bhr_learning.bags.recover import recover_bag
+
 __all__ = ["add_bag_parser"]
 
 
@@ -27,8 +32,6 @@ def _fail(command: str, exc: Exception) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from bhr_learning.bags import BagError, bag_info
-
     try:
         print(bag_info(args.path).format())
     except BagError as exc:
@@ -37,9 +40,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    from bhr_learning.bags import BagError
-    from bhr_learning.player import PlayError, PlayOptions, parse_remaps, play_bag
-
     try:
         options = PlayOptions(
             rate=args.rate,
@@ -60,8 +60,6 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from bhr_learning.bags import BagError, recover_bag
-
     try:
         print(recover_bag(args.path).format())
     except BagError as exc:

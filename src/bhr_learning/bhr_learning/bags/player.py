@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bhr_learning.bags import BagReader
+from bhr_learning.bags.reader import BagReader
 
 __all__ = ["PlayError", "PlayOptions", "PlayReport", "parse_remaps", "play_bag"]
 
@@ -108,7 +108,7 @@ def play_bag(path: str | Path, options: PlayOptions, *, args: list[str] | None =
 
     Raises
     ------
-    bhr_learning.bags.BagError
+    bhr_learning.bags.common.BagError
         The bag cannot be read.
     PlayError
         A topic is unknown or its type cannot be imported, or subscribers did not match in time.
@@ -116,7 +116,7 @@ def play_bag(path: str | Path, options: PlayOptions, *, args: list[str] | None =
     import rclpy
     from rosgraph_msgs.msg import Clock
 
-    from bhr_learning.ros_types import MessageTypeError, message_class, playback_qos
+    from bhr_learning.bags.ros_types import MessageTypeError, message_class, playback_qos
 
     bag = BagReader(path)
     try:
