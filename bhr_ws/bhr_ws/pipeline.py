@@ -407,7 +407,7 @@ def simulated_truth() -> list[list[int]]:
 def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: Say) -> dict[str, Any]:
     """The study's Figure-34 sweep (and Figures 14, 28, 29, 32, 33, Tables 1-2) on the recorded sessions."""
     from bhr_learning.babbling import BabblingData
-    from bhr_learning.learner_node import TrainingOptions, load_babbling_rows
+    from bhr_learning.learner import TrainingOptions, load_babbling_rows
     from bhr_learning.stage1 import run_sweep
 
     plan = options.plan

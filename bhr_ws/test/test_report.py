@@ -149,7 +149,7 @@ def full_run(tmp_path_factory) -> Path:
     from bhr_driver.robot_model import RobotDescription
     from bhr_learning.babbling import simulate_babbling
     from bhr_learning.exploration import LearnedLimits, StopEvidence, write_limits
-    from bhr_learning.learner_node import write_babbling_data
+    from bhr_learning.learner import write_babbling_data
     from bhr_learning.stage1 import learn_body_schema, run_sweep, write_body_schema
     from bhr_learning.stage2 import learn_stage2
 

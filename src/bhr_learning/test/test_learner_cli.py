@@ -21,7 +21,17 @@ from rosbags.typesys import Stores, get_typestore
 from bhr_learning import babbling
 from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, plan_babbling, ramp
 from bhr_learning.bags import BagWriter, topic_spec
-from bhr_learning.learner_node import DATA_FILE, SCHEMA_FILE, Progress, cli
+from bhr_learning.learner import (
+    DATA_FILE,
+    SCHEMA_FILE,
+    LearnerError,
+    Progress,
+    TrainingJob,
+    TrainingOptions,
+    read_babbling_data,
+    write_babbling_data,
+)
+from bhr_learning.learner_cli import cli
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T = TS.types
@@ -190,6 +200,60 @@ def test_stage1_cli_writes_the_body_schema_and_the_data_matrix(learned, session)
     values = table[1:].astype(float)
     np.testing.assert_array_equal(values[:, 0], session.trial)
     np.testing.assert_allclose(values[:, 1:], session.X, atol=1e-6)
+
+
+def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
+    _, out, _ = learned
+    table = read_babbling_data(out / DATA_FILE)
+    assert table.version == 1 and table.columns == (*session.joint_names, "x", "y")
+    np.testing.assert_array_equal(table.trial, session.trial)
+    np.testing.assert_allclose(table.rows, session.X, atol=1e-6)
+    assert table.comment.startswith("stage 1 data matrix from ")
+    # A file from before the version line reads the same; a newer layout or a broken row is one clear error.
+    legacy = tmp_path / "legacy.csv"
+    legacy.write_text("# old session\ntrial,a,x,y\n3,0.5,1.0,2.0\n")
+    old = read_babbling_data(legacy)
+    assert old.version == 1 and old.columns == ("a", "x", "y") and old.trial.tolist() == [3]
+    newer = tmp_path / "newer.csv"
+    newer.write_text("# babbling_data version 9\ntrial,a\n")
+    with pytest.raises(ValueError, match="version 9"):
+        read_babbling_data(newer)
+    broken = tmp_path / "broken.csv"
+    write_babbling_data(broken, ["a", "x", "y"], np.zeros((2, 3)), np.array([0, 1]), "test")
+    broken.write_text(broken.read_text() + "2,1.0\n")
+    with pytest.raises(ValueError, match=r"broken\.csv"):
+        read_babbling_data(broken)
+    with pytest.raises(ValueError, match="do not make one table"):
+        write_babbling_data(tmp_path / "x.csv", ["a"], np.zeros((2, 3)), np.array([0, 1]), "")
+
+
+def test_training_job_runs_one_job_at_a_time(learned, tmp_path):
+    """What the node's ~/train and ~/status do, without ROS: one job in a worker thread, its state polled."""
+    import threading
+
+    bag, out, _ = learned
+    lines: list[str] = []
+    ended = threading.Event()
+    endings: list[tuple[str, str, str | None]] = []
+
+    def on_end(state, text, trace):
+        endings.append((state, text, trace))
+        ended.set()
+
+    job = TrainingJob(lines.append, on_end)
+    assert job.status() == (False, "idle: no training job yet")
+    with pytest.raises(LearnerError, match="does not exist"):
+        job.start(1, str(tmp_path / "nothing"), tmp_path / "o", TrainingOptions())
+    message = job.start(1, str(bag), tmp_path / "job", TrainingOptions())
+    assert message.startswith(f"started stage 1 training from {bag}")
+    assert job.running and job.status()[1].startswith("running: stage 1 from")
+    with pytest.raises(LearnerError, match="already running"):
+        job.start(1, str(bag), tmp_path / "job2", TrainingOptions())
+    assert ended.wait(300)
+    succeeded, text = job.status()
+    assert succeeded and text.startswith("succeeded: Body schema") and endings[0][0] == "succeeded"
+    assert lines[0] == f"stage 1: reading {bag}" and lines[-1].startswith("stage 1: done in ")
+    assert schema_without_timing(tmp_path / "job" / SCHEMA_FILE) == schema_without_timing(out / SCHEMA_FILE)
 
 
 def schema_without_timing(path: Path) -> dict:
