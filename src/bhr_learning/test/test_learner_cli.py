@@ -297,3 +297,62 @@ def test_executable_exit_codes(tmp_path):
         timeout=60,
     )
     assert missing.returncode == 1 and "does not exist" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_node_parameter_defaults_are_the_config_file():
+    from bhr_driver.params import param_specs
+    from bhr_driver.robot_model import find_config
+    from bhr_learning.learner_node import LearnerParams
+
+    config = yaml.safe_load(find_config("learner.yaml").read_text())["learner"]["ros__parameters"]
+    assert {s.name: s.default for s in param_specs(LearnerParams)} == config
+
+
+def test_node_trains_on_request_and_publishes_its_milestones(learned, tmp_path):
+    """The learner node in this process (its own leased domain): ~/train, ~/status and the latched ~/progress."""
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    from bhr_driver.node_utils import PROGRESS_QOS
+    from bhr_learning.learner_node import Learner
+    from bhr_ws.graph import DomainLease
+
+    bag, _, _ = learned
+    lease = DomainLease()
+    rclpy.init(args=["--ros-args", "-p", f"bag:={bag}", "-p", f"out:={tmp_path / 'node'}"], domain_id=lease.domain_id)
+    node = Learner()
+    listener = Node("progress_listener")
+    executor = SingleThreadedExecutor()
+    try:
+        got: list[str] = []
+        listener.create_subscription(String, "/learner/progress", lambda m: got.append(m.data), PROGRESS_QOS)
+        executor.add_node(listener)
+        deadline = time.monotonic() + 20
+        while node.count_subscribers("/learner/progress") < 1:  # matched before the job, so no line is missed
+            assert time.monotonic() < deadline, "the listener never matched /learner/progress"
+            executor.spin_once(timeout_sec=0.1)
+        assert node._on_status(Trigger.Request(), Trigger.Response()).message.startswith("idle")
+        started = node._on_train(Trigger.Request(), Trigger.Response())
+        assert started.success, started.message
+        again = node._on_train(Trigger.Request(), Trigger.Response())
+        assert not again.success and "already running" in again.message
+        deadline = time.monotonic() + 300
+        while (status := node._on_status(Trigger.Request(), Trigger.Response())).message.startswith("running"):
+            assert time.monotonic() < deadline, status.message
+            executor.spin_once(timeout_sec=0.2)
+        assert status.success and status.message.startswith("succeeded: Body schema"), status.message
+        deadline = time.monotonic() + 20
+        while not any(line.startswith("stage 1: done in ") for line in got) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert got[0] == f"stage 1: reading {bag}" and got[-1].startswith("stage 1: done in "), got
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        lease.release()
