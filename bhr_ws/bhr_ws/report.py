@@ -52,7 +52,7 @@ from urllib.parse import quote
 
 import yaml
 
-from bhr_imitation import imitation as _imitation
+from bhr_imitation import table3 as _imitation
 from bhr_learning.stage1 import sweep as _stage1
 
 __all__ = [

@@ -19,7 +19,17 @@ import yaml
 from rosbags.typesys import Stores, get_typestore
 
 from bhr_learning.bags import BagWriter, topic_spec
-from bhr_learning.learner_node import DATA_FILE, SCHEMA_FILE, Progress, cli
+from bhr_learning.learner import (
+    DATA_FILE,
+    SCHEMA_FILE,
+    LearnerError,
+    Progress,
+    TrainingJob,
+    TrainingOptions,
+    read_babbling_data,
+    write_babbling_data,
+)
+from bhr_learning.learner_cli import cli
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, BabblingData, plan_babbling, ramp
 from bhr_ws.sim_world import simulate_babbling
 
@@ -192,6 +202,60 @@ def test_stage1_cli_writes_the_body_schema_and_the_data_matrix(learned, session)
     np.testing.assert_allclose(values[:, 1:], session.X, atol=1e-6)
 
 
+def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
+    _, out, _ = learned
+    table = read_babbling_data(out / DATA_FILE)
+    assert table.version == 1 and table.columns == (*session.joint_names, "x", "y")
+    np.testing.assert_array_equal(table.trial, session.trial)
+    np.testing.assert_allclose(table.rows, session.X, atol=1e-6)
+    assert table.comment.startswith("stage 1 data matrix from ")
+    # A file from before the version line reads the same; a newer layout or a broken row is one clear error.
+    legacy = tmp_path / "legacy.csv"
+    legacy.write_text("# old session\ntrial,a,x,y\n3,0.5,1.0,2.0\n")
+    old = read_babbling_data(legacy)
+    assert old.version == 1 and old.columns == ("a", "x", "y") and old.trial.tolist() == [3]
+    newer = tmp_path / "newer.csv"
+    newer.write_text("# babbling_data version 9\ntrial,a\n")
+    with pytest.raises(ValueError, match="version 9"):
+        read_babbling_data(newer)
+    broken = tmp_path / "broken.csv"
+    write_babbling_data(broken, ["a", "x", "y"], np.zeros((2, 3)), np.array([0, 1]), "test")
+    broken.write_text(broken.read_text() + "2,1.0\n")
+    with pytest.raises(ValueError, match=r"broken\.csv"):
+        read_babbling_data(broken)
+    with pytest.raises(ValueError, match="do not make one table"):
+        write_babbling_data(tmp_path / "x.csv", ["a"], np.zeros((2, 3)), np.array([0, 1]), "")
+
+
+def test_training_job_runs_one_job_at_a_time(learned, tmp_path):
+    """What the node's ~/train and ~/status do, without ROS: one job in a worker thread, its state polled."""
+    import threading
+
+    bag, out, _ = learned
+    lines: list[str] = []
+    ended = threading.Event()
+    endings: list[tuple[str, str, str | None]] = []
+
+    def on_end(state, text, trace):
+        endings.append((state, text, trace))
+        ended.set()
+
+    job = TrainingJob(lines.append, on_end)
+    assert job.status() == (False, "idle: no training job yet")
+    with pytest.raises(LearnerError, match="does not exist"):
+        job.start(1, str(tmp_path / "nothing"), tmp_path / "o", TrainingOptions())
+    message = job.start(1, str(bag), tmp_path / "job", TrainingOptions())
+    assert message.startswith(f"started stage 1 training from {bag}")
+    assert job.running and job.status()[1].startswith("running: stage 1 from")
+    with pytest.raises(LearnerError, match="already running"):
+        job.start(1, str(bag), tmp_path / "job2", TrainingOptions())
+    assert ended.wait(300)
+    succeeded, text = job.status()
+    assert succeeded and text.startswith("succeeded: Body schema") and endings[0][0] == "succeeded"
+    assert lines[0] == f"stage 1: reading {bag}" and lines[-1].startswith("stage 1: done in ")
+    assert schema_without_timing(tmp_path / "job" / SCHEMA_FILE) == schema_without_timing(out / SCHEMA_FILE)
+
+
 def schema_without_timing(path: Path) -> dict:
     """A body_schema.yaml without the one entry that may differ between identical runs (the seconds taken)."""
     data = yaml.safe_load(path.read_text())
@@ -233,3 +297,62 @@ def test_executable_exit_codes(tmp_path):
         timeout=60,
     )
     assert missing.returncode == 1 and "does not exist" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_node_parameter_defaults_are_the_config_file():
+    from bhr_driver.params import param_specs
+    from bhr_driver.robot_model import find_config
+    from bhr_learning.learner_node import LearnerParams
+
+    config = yaml.safe_load(find_config("learner.yaml").read_text())["learner"]["ros__parameters"]
+    assert {s.name: s.default for s in param_specs(LearnerParams)} == config
+
+
+def test_node_trains_on_request_and_publishes_its_milestones(learned, tmp_path):
+    """The learner node in this process (its own leased domain): ~/train, ~/status and the latched ~/progress."""
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    from bhr_driver.node_utils import PROGRESS_QOS
+    from bhr_learning.learner_node import Learner
+    from bhr_ws.graph import DomainLease
+
+    bag, _, _ = learned
+    lease = DomainLease()
+    rclpy.init(args=["--ros-args", "-p", f"bag:={bag}", "-p", f"out:={tmp_path / 'node'}"], domain_id=lease.domain_id)
+    node = Learner()
+    listener = Node("progress_listener")
+    executor = SingleThreadedExecutor()
+    try:
+        got: list[str] = []
+        listener.create_subscription(String, "/learner/progress", lambda m: got.append(m.data), PROGRESS_QOS)
+        executor.add_node(listener)
+        deadline = time.monotonic() + 20
+        while node.count_subscribers("/learner/progress") < 1:  # matched before the job, so no line is missed
+            assert time.monotonic() < deadline, "the listener never matched /learner/progress"
+            executor.spin_once(timeout_sec=0.1)
+        assert node._on_status(Trigger.Request(), Trigger.Response()).message.startswith("idle")
+        started = node._on_train(Trigger.Request(), Trigger.Response())
+        assert started.success, started.message
+        again = node._on_train(Trigger.Request(), Trigger.Response())
+        assert not again.success and "already running" in again.message
+        deadline = time.monotonic() + 300
+        while (status := node._on_status(Trigger.Request(), Trigger.Response())).message.startswith("running"):
+            assert time.monotonic() < deadline, status.message
+            executor.spin_once(timeout_sec=0.2)
+        assert status.success and status.message.startswith("succeeded: Body schema"), status.message
+        deadline = time.monotonic() + 20
+        while not any(line.startswith("stage 1: done in ") for line in got) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert got[0] == f"stage 1: reading {bag}" and got[-1].startswith("stage 1: done in "), got
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        lease.release()

@@ -4,7 +4,7 @@
 call it): cluster the fixation points, train the study's networks (SOM, LVQ, LVQS), compute every readout of
 :mod:`bhr_learning.stage1.body_schema` and keep the limbs of the readout the evidence supports.
 :class:`BodySchema` is the file stage 1 hands on (:func:`write_body_schema`, :func:`read_body_schema`).
-See docs/design.md, "Stage 1"; the measurements are in docs/findings.md.
+See docs/design.md, "Stage 1"; measurements: docs/findings.md, "Stage 1".
 """
 
 from __future__ import annotations

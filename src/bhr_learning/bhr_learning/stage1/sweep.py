@@ -3,7 +3,7 @@
 :func:`run_sweep` scores every network with the study's readout against the truth each data set carries
 (the caller builds the data sets, e.g. with ``bhr_ws.sim_world``), beside the other readouts, and writes the
 study's figures and tables (Figures 14, 28, 29, 32, 33, 34; Tables 1-2) and ``summary.json``
-(:class:`SweepSummary`). See docs/design.md, "Stage 1"; the measurements are in docs/findings.md.
+(:class:`SweepSummary`). See docs/design.md, "Stage 1"; measurements: docs/findings.md, "Stage 1".
 """
 
 from __future__ import annotations
