@@ -28,7 +28,7 @@ from std_msgs.msg import Bool, Int32
 from bhr_driver.robot_model import RobotDescription, find_config
 from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
 from bhr_ws.graph import find_executable
-from bhr_ws.pipeline import wait_exit
+from bhr_ws.progress import wait_exit
 
 pytestmark = pytest.mark.integration
 

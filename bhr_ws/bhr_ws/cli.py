@@ -25,7 +25,9 @@ from pathlib import Path
 
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bag_cli import add_bag_parser
+from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser
+from bhr_ws.runs import RUNS_DIR, STAGES, latest_run, new_run_folder
 
 
 def _stage(text: str) -> int:
@@ -40,6 +42,7 @@ def _stage(text: str) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run the study (or one stage of it) through the node graph; see :mod:`bhr_ws.pipeline`."""
+    # Imported here, not at the top: the pipeline brings the learners (torch), which `bhr ping` does not need.
     from bhr_ws import pipeline
 
     if args.rtf <= 0:
@@ -53,24 +56,24 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.stage is not None and args.stage > 1 and not args.out:
         # One stage on its own continues a run: the newest run folder that has the previous stage's outputs.
         need = {2: "body_schema.yaml", 3: "ponnet_inverse.json"}[args.stage]
-        previous = pipeline.latest_run(need)
+        previous = latest_run(need)
         if previous is None:
             print(
-                f"bhr demo --stage {args.stage}: no run under {pipeline.RUNS_DIR} has {need}; run the previous "
+                f"bhr demo --stage {args.stage}: no run under {RUNS_DIR} has {need}; run the previous "
                 f"stage first or name a run folder with --out",
                 file=sys.stderr,
             )
             return 2
         args.out = str(previous)
     options = pipeline.DemoOptions(
-        out=pipeline.new_run_folder(args.out),
+        out=new_run_folder(args.out),
         seed=args.seed,
         quick=args.quick,
         robot=args.robot,
         port=args.port,
         camera=args.camera,
         bvh=bvh,
-        stages=(args.stage,) if args.stage else pipeline.STAGES,
+        stages=(args.stage,) if args.stage else STAGES,
         rtf=args.rtf,
     )
     return pipeline.run_demo(options, sys.argv[1:])
@@ -159,8 +162,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bhr_ws.graph import interrupt_on_signals
-
     args = build_parser().parse_args(argv)
     interrupt_on_signals()
     try:

@@ -196,6 +196,7 @@ class NodeGraph:
         args: Iterable[str] = (),
         name: str | None = None,
         ros_args: Iterable[str] = (),
+        node_name: str | None = None,
     ) -> NodeProcess:
         """Start a node executable.
 
@@ -211,6 +212,9 @@ class NodeGraph:
             Label for logs (defaults to the executable; made unique).
         ros_args : iterable of str
             Extra arguments after ``--ros-args`` (remaps, ``--params-file``, ...).
+        node_name : str, optional
+            The ROS node name (``-r __node:=``; default the executable's own), e.g. to follow two babblers'
+            ``~/progress`` apart.
         """
         label = name or executable
         existing = {c.name for c in self.children}
@@ -219,6 +223,8 @@ class NodeGraph:
             suffix += 1
             label = f"{name or executable}_{suffix}"
         argv = [find_executable(executable), *args, "--ros-args", *ros_args]
+        if node_name is not None:
+            argv += ["-r", f"__node:={node_name}"]
         for key, value in (params or {}).items():
             argv += ["-p", f"{key}:={_param_literal(value)}"]
         stdout_path = self.work_dir / f"{label}.stdout.log"

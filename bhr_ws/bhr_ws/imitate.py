@@ -1,10 +1,10 @@
 """``bhr imitate FILE...``: stage 3 on the simulated (or real) robot, through the real node graph.
 
 :func:`run_imitation` starts its own :class:`~bhr_ws.graph.NodeGraph`: the robot as the demo starts it
-(:func:`bhr_ws.pipeline.start_robot`: ``ax12_sim`` on a pty + ``dynamixel_driver`` on sim time, or a real port),
+(:func:`bhr_ws.robot.start_robot`: ``ax12_sim`` on a pty + ``dynamixel_driver`` on sim time, or a real port),
 ``camera`` (``source:=sim scene:=sit``, or a device), ``marker_tracker``, optionally ``recorder`` into a bag, and the
-``imitator``; relays the imitator's milestones with an ETA, waits with deadlines (failing early when a child
-dies), stops every child on the way out (Ctrl-C included) and returns the parsed ``dtw.json``.
+``imitator``; relays the imitator's milestones (its ``~/progress``) with an ETA, waits with deadlines (failing
+early when a child dies), stops every child on the way out (Ctrl-C included) and returns the parsed ``dtw.json``.
 :func:`start_robot` and :func:`run_imitator` are its two halves, so a test can run two imitations on one graph.
 ``bhr`` (bhr_ws.cli) mounts :func:`add_imitate_parser`; ``bhr demo`` stage 3 calls :func:`run_imitation`.
 """
@@ -16,13 +16,17 @@ import json
 import re
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bhr_imitation.cli import format_matrix
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signals
+from bhr_ws.progress import FINAL_LINES_S, ProgressRelay, Say, say
+from bhr_ws.robot import start_robot as start_driver_and_camera
+from bhr_ws.runs import RUNS_DIR, latest_run
 
 #: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
 #: machine renders and tracks 10 Hz at twice real time (stage 2 measured the same).
@@ -48,8 +52,6 @@ def start_robot(
     bag: Path | None = None,
 ) -> list[NodeProcess]:
     """Start the driver, camera, marker tracker (and recorder into ``bag``) in ``graph``."""
-    from bhr_ws.pipeline import start_robot as start_driver_and_camera
-
     clock = start_driver_and_camera(
         graph, robot=robot, rtf=rtf, port=port, camera=camera, scene="sit", rate_hz=CAMERA_RATE_HZ
     )
@@ -61,12 +63,6 @@ def start_robot(
     return children
 
 
-def _lines_after(proc: NodeProcess, seen: int) -> tuple[list[str], int]:
-    text = proc.stderr() + proc.stdout()
-    lines = text.splitlines()
-    return lines[seen:], len(lines)
-
-
 def run_imitator(
     graph: NodeGraph,
     run_dir: Path,
@@ -75,7 +71,7 @@ def run_imitator(
     out: Path,
     seed: int = 0,
     rtf: float = 2.0,
-    say: Callable[[str], None] = print,
+    say: Say = print,
     sim_time: bool = True,
     scale: str = "cm",
     name: str | None = None,
@@ -98,27 +94,27 @@ def run_imitator(
         **(params or {}),
     }
     # The imitator must not start before the driver, or it waits on its start timeout: it waits itself.
-    imitator = graph.start("imitator", values, name=name)
+    node_name = name or "imitator"
+    relay = ProgressRelay.follow(graph.probe, node_name, (), say)
+    imitator = graph.start("imitator", values, name=name, node_name=node_name)
     others = [c for c in graph.children if c is not imitator and c.returncode is None]
     deadline = time.monotonic() + STARTUP_TIMEOUT_S
-    seen = 0
     speed = rtf if sim_time else 1.0
-    while imitator.alive():
-        lines, seen = _lines_after(imitator, seen)
-        for line in lines:
-            plan = _PLAN.search(line)
-            if plan:
-                motions, seconds = int(plan.group(1)), float(plan.group(2))
-                # Commands, an approach and settle per motion (generous), then the figures: all in node-clock s.
-                budget = (seconds + motions * 8.0) / speed
+
+    def relay_milestones() -> None:
+        nonlocal deadline
+        for line in relay.new_lines():
+            plan = plan_budget(line, speed)
+            if plan is not None:
+                motions, budget = plan
                 deadline = time.monotonic() + 3.0 * budget + 60.0
                 say(f"imitator: {motions} motions, about {budget:.0f} s")
-            milestone = _MILESTONE.search(line)
-            if milestone:
-                text = milestone.group(1)
-                eta = _ETA.search(text)
-                suffix = f" (about {int(eta.group(1)) / speed:.0f} s left)" if eta else ""
-                say(f"imitator: {_ETA.sub('', text).rstrip('; ')}{suffix}")
+            text = milestone_text(line, speed)
+            if text is not None:
+                say(f"imitator: {text}")
+
+    while imitator.alive():
+        relay_milestones()
         for child in others:
             if not child.alive():
                 raise ImitationRunError(
@@ -128,6 +124,8 @@ def run_imitator(
             imitator.stop()
             raise ImitationRunError(f"the imitator did not finish in time:\n{imitator.stderr()[-2000:]}")
         time.sleep(0.1)
+    time.sleep(FINAL_LINES_S)
+    relay_milestones()
     code = imitator.popen.wait()
     imitator.returncode = code
     if code != 0:
@@ -141,6 +139,27 @@ def run_imitator(
         raise ImitationRunError(f"the imitator exited 0 but {report_path} is unreadable ({exc})") from None
 
 
+def plan_budget(line: str, speed: float) -> tuple[int, float] | None:
+    """The motions and the wall seconds they should take, from the imitator's plan line (None for another line)."""
+    plan = _PLAN.search(line)
+    if plan is None:
+        return None
+    motions, seconds = int(plan.group(1)), float(plan.group(2))
+    # Commands, an approach and settle per motion (generous), then the figures: all in node-clock s.
+    return motions, (seconds + motions * 8.0) / speed
+
+
+def milestone_text(line: str, speed: float) -> str | None:
+    """An imitator milestone as ``bhr`` prints it (its ETA in wall seconds), or None for any other line."""
+    milestone = _MILESTONE.search(line)
+    if milestone is None:
+        return None
+    text = milestone.group(1)
+    eta = _ETA.search(text)
+    suffix = f" (about {int(eta.group(1)) / speed:.0f} s left)" if eta else ""
+    return f"{_ETA.sub('', text).rstrip('; ')}{suffix}"
+
+
 def run_imitation(
     run_dir: Path,
     bvh_files: list[Path],
@@ -148,7 +167,7 @@ def run_imitation(
     out: Path | None = None,
     seed: int = 0,
     rtf: float = 2.0,
-    say: Callable[[str], None] = print,
+    say: Say = print,
     robot: str = "sim",
     port: str = "/dev/ttyUSB0",
     camera: str = "0",
@@ -194,8 +213,6 @@ def run_imitation(
 
 def newest_run() -> Path | None:
     """The newest run folder under ``bhr_ws/runs`` that holds ``ponnet_inverse.json`` (None when there is none)."""
-    from bhr_ws.pipeline import latest_run
-
     return latest_run("ponnet_inverse.json")
 
 
@@ -218,9 +235,6 @@ def add_imitate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
 
 def cmd_imitate(args: argparse.Namespace) -> int:
     """Run ``bhr imitate``; returns the exit code."""
-    from bhr_imitation.cli import format_matrix
-    from bhr_ws.pipeline import RUNS_DIR, say
-
     run = Path(args.run) if args.run else newest_run()
     if run is None:
         print(

@@ -23,20 +23,30 @@ recorder finalises its bag on SIGINT).
 from __future__ import annotations
 
 import json
-import re
 import shutil
 import sys
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-RUNS_DIR = REPO_ROOT / "bhr_ws" / "runs"
-STAGES = (1, 2, 3)
+from std_srvs.srv import Trigger
+
+from bhr_driver.robot_model import RobotDescription
+from bhr_driver.sim.chain import load_sim_config
+from bhr_learning.babbling import BabblingData, truth_limbs_from_sim
+from bhr_learning.learner_node import TrainingOptions, load_babbling_rows
+from bhr_learning.stage1 import read_body_schema, run_sweep
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
+from bhr_ws.imitate import run_imitation
+from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscriptions
+from bhr_ws.report import write_report
+from bhr_ws.robot import start_robot
+from bhr_ws.runs import RUN_FILE, STAGES, RunRecord
+from bhr_ws.world_check import CHECK_FILE, check_inverse
+
 STAGE_NAMES = {1: "limb affordance by motor babbling", 2: "self-exploration and PONNET", 3: "imitation and DTW"}
 #: What a person does to the real robot before each stage (the simulated world switches scenes by itself).
 REAL_ROBOT_SETUP = {
@@ -44,6 +54,10 @@ REAL_ROBOT_SETUP = {
     2: "sit the robot up, a red marker on its right hand and a green one on its left, arms free to move",
     3: "keep the robot sitting with its markers, as in stage 2",
 }
+#: The milestone lines of each node that the demo prints (matched on its ``~/progress`` lines).
+BABBLER_MILESTONES = (r"trial \d+/\d+", r"babbling done")
+EXPLORER_MILESTONES = (r"pose \d+/\d+", r"stop", r"exploration finished")
+LEARNER_MILESTONES = (r"^stage \d: ", r"learning: \d+/\d+ \(\d+0 %\)", r"epoch \d+00,")
 
 
 class DemoError(RuntimeError):
@@ -118,177 +132,7 @@ class DemoOptions:
         return self.robot == "sim"
 
 
-Say = Callable[[str], None]
-
-
-def say(text: str) -> None:
-    print(f"[bhr {time.strftime('%H:%M:%S')}] {text}", flush=True)
-
-
-def new_run_folder(out: str | None) -> Path:
-    folder = Path(out) if out else RUNS_DIR / datetime.now().strftime("%Y%m%d-%H%M%S")
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-def latest_run(requirement: str) -> Path | None:
-    """The newest folder under ``bhr_ws/runs`` holding ``requirement`` (a file name), or None."""
-    if not RUNS_DIR.is_dir():
-        return None
-    found = [p for p in RUNS_DIR.iterdir() if (p / requirement).exists()]
-    return max(found, key=lambda p: (p / requirement).stat().st_mtime) if found else None
-
-
-# -- the run record -----------------------------------------------------------------------------------
-class RunRecord:
-    """``run.json``: what ran, how long, with what result; rewritten after every change."""
-
-    def __init__(self, run: Path, options: DemoOptions, argv: list[str]) -> None:
-        self.path = run / "run.json"
-        previous = self._read()
-        now = datetime.now().isoformat(timespec="seconds")
-        command = "bhr " + " ".join(argv)
-        # A later `--stage N` into the same folder continues the run: its record keeps the earlier stages.
-        self.data: dict[str, Any] = {
-            "command": command,
-            "started": previous.get("started", now),
-            "seed": options.seed,
-            "quick": options.quick,
-            "robot": options.robot,
-            "plan": asdict(options.plan),
-            "invocations": [*previous.get("invocations", []), {"command": command, "started": now}],
-            "stages": previous.get("stages", {}),
-        }
-        for stage in STAGES:
-            self.data["stages"].setdefault(str(stage), {"status": "not run", "wall_s": None, "message": ""})
-        self.write()
-
-    def _read(self) -> dict[str, Any]:
-        try:
-            return json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            return {}
-
-    def stage(self, stage: int, status: str, wall_s: float | None = None, message: str = "", **details: Any) -> None:
-        entry = {
-            "status": status,
-            "wall_s": None if wall_s is None else round(wall_s, 1),
-            "message": message,
-            "command": self.data["command"],
-        }
-        if details:
-            entry["details"] = details
-        self.data["stages"][str(stage)] = entry
-        self.write()
-
-    def finish(self) -> None:
-        """Total wall time = the sum over the stages that ran (in this or an earlier invocation)."""
-        walls = [e["wall_s"] for e in self.data["stages"].values() if e.get("wall_s") is not None]
-        self.data["wall_s"] = round(sum(walls), 1)
-        self.write()
-
-    def write(self) -> None:
-        tmp = self.path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(self.data, indent=2, default=_json_default) + "\n")
-        tmp.replace(self.path)
-
-
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-# -- following the nodes ------------------------------------------------------------------------------
-class LogRelay:
-    """Passes a child's milestone lines (``trial 3/20``, ``pose 5/30, ETA 40 s``, ...) on, once each."""
-
-    _ROS_PREFIX = re.compile(r"^\[\w+\] \[[\d.]+\] \[[^\]]+\]: ")
-
-    def __init__(self, proc: Any, patterns: tuple[str, ...], emit: Say, prefix: str) -> None:
-        self.proc, self.patterns, self.emit, self.prefix = proc, [re.compile(p) for p in patterns], emit, prefix
-        self._offset = 0
-
-    def poll(self) -> None:
-        text = self.proc.stderr() + ""
-        new, self._offset = text[self._offset :], len(text)
-        for line in new.splitlines():
-            message = self._ROS_PREFIX.sub("", line.strip())
-            if any(p.search(message) for p in self.patterns):
-                self.emit(f"{self.prefix}{message}")
-
-
-def wait_exit(graph: Any, proc: Any, timeout: float, relays: tuple[LogRelay, ...] = ()) -> int:
-    """Wait for ``proc`` to finish by itself, relaying milestones, failing early if another child died."""
-    from bhr_ws.graph import GraphError
-
-    deadline = time.monotonic() + timeout
-    while proc.popen.poll() is None:
-        for relay in relays:
-            relay.poll()
-        for child in graph.children:
-            if child is not proc and child.returncode is None and not child.alive():
-                raise GraphError(f"{child.name} exited with {child.popen.returncode}:\n{child.stderr()[-2000:]}")
-        if time.monotonic() > deadline:
-            raise GraphError(f"{proc.name} did not finish within {timeout:.0f} s:\n{proc.stderr()[-2000:]}")
-        time.sleep(0.2)
-    for relay in relays:
-        relay.poll()
-    proc.returncode = proc.popen.returncode
-    if proc.returncode != 0:
-        raise GraphError(f"{proc.name} exited with {proc.returncode}:\n{proc.stderr()[-2000:]}")
-    return proc.returncode
-
-
-def wait_output(proc: Any, texts: list[str], timeout: float, graph: Any = None) -> None:
-    """Wait until ``proc`` has logged every text; fail early if it (or any other child of ``graph``) died."""
-    from bhr_ws.graph import GraphError
-
-    deadline = time.monotonic() + timeout
-    while not all(t in proc.stderr() + proc.stdout() for t in texts):
-        if graph is not None:
-            graph.check_alive()
-        if not proc.alive() or time.monotonic() > deadline:
-            raise GraphError(f"{proc.name} did not log {texts}:\n{proc.stderr()[-2000:]}")
-        time.sleep(0.05)
-
-
-def start_robot(
-    graph: Any,
-    *,
-    robot: str = "sim",
-    rtf: float = 2.0,
-    port: str = "/dev/ttyUSB0",
-    camera: str = "0",
-    scene: str = "sit",
-    rate_hz: float = 10.0,
-    seed: int = 0,
-) -> dict[str, Any]:
-    """Driver and camera of either robot; returns the parameters every other node needs (sim time or not).
-
-    The simulated robot is ``ax12_sim`` serving Protocol 1.0 bytes on a pty (and ``/clock``, and the ground truth
-    the camera renders from), with ``dynamixel_driver`` on that pty exactly as on a USB adapter.
-    """
-    if robot == "sim":
-        timing = {"use_sim_time": True}
-        port_file = graph.work_dir / "ax12_sim.port"
-        port_file.unlink(missing_ok=True)
-        sim = graph.start(
-            "ax12_sim",
-            {"port_file": str(port_file), "real_time_factor": float(rtf), "publish_clock": True, "seed": seed},
-        )
-        graph.start("dynamixel_driver", {"port": wait_for_file(port_file, sim, 30.0), **timing})
-        graph.start("camera", {"source": "sim", "scene": scene, "rate_hz": rate_hz, **timing})
-    else:
-        timing = {}
-        graph.start("dynamixel_driver", {"port": port})
-        graph.start("camera", {"source": camera, "rate_hz": 30.0})
-    return timing
-
-
-def _start_robot(graph: Any, options: DemoOptions, scene: str, rate_hz: float) -> dict[str, Any]:
+def _start_robot(graph: NodeGraph, options: DemoOptions, scene: str, rate_hz: float) -> dict[str, Any]:
     return start_robot(
         graph,
         robot=options.robot,
@@ -301,30 +145,24 @@ def _start_robot(graph: Any, options: DemoOptions, scene: str, rate_hz: float) -
     )
 
 
-def wait_for_file(path: Path, child: Any, timeout: float) -> str:
-    """The stripped text of ``path`` once ``child`` has written it."""
-    from bhr_ws.graph import GraphError
-
-    deadline = time.monotonic() + timeout
-    while not (path.exists() and path.read_text().strip()):
-        if not child.alive():
-            raise GraphError(f"{child.name} exited early:\n{child.stderr()[-2000:]}")
-        if time.monotonic() > deadline:
-            raise GraphError(f"{child.name} did not write {path} within {timeout:.0f} s")
-        time.sleep(0.05)
-    return path.read_text().strip()
+def start_recorder(
+    graph: NodeGraph, bag: Path, topics: list[str], timing: dict[str, Any], name: str, listening: list[str]
+) -> NodeProcess:
+    """Start a ``recorder`` (ROS node ``name``) of ``topics`` into ``bag``; returns once it subscribes to
+    ``listening`` (the streams already published: it subscribes to a topic once it sees its type)."""
+    recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing}, name=name, node_name=name)
+    wait_for_subscriptions(graph, recorder, name, listening, 90)
+    return recorder
 
 
-def train_with_learner(graph: Any, stage: int, bag: Path, run: Path, seed: int, emit: Say, **params: Any) -> str:
+def train_with_learner(graph: NodeGraph, stage: int, bag: Path, run: Path, seed: int, emit: Say, **params: Any) -> str:
     """Start the ``learner`` node, call ``~/train``, follow ``~/status`` to the end; returns its message."""
-    from std_srvs.srv import Trigger
-
     node = graph.start("learner", {"bag": str(bag), "stage": stage, "out": str(run), "seed": seed, **params})
     probe = graph.probe
+    relay = ProgressRelay.follow(probe, "learner", LEARNER_MILESTONES, emit, "  learner: ")
     started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=60)
     if not started.success:
         raise DemoError(f"learner did not start stage {stage}: {started.message}")
-    relay = LogRelay(node, (r"^stage \d: ", r"learning: \d+/\d+ \(\d+0 %\)", r"epoch \d+00,"), emit, "  learner: ")
     last = ""
     while True:
         relay.poll()
@@ -344,8 +182,6 @@ def train_with_learner(graph: Any, stage: int, bag: Path, run: Path, seed: int, 
 
 # -- stage 1 ------------------------------------------------------------------------------------------
 def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
-    from bhr_ws.graph import NodeGraph
-
     plan = options.plan
     sessions = [("babbling", "independent")] + ([("babbling_study", "study")] if plan.study_session else [])
     session_s = plan.trials * plan.steps * 0.125 + 3.0
@@ -365,11 +201,11 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
             if bag.exists():
                 shutil.rmtree(bag)  # a repeated --stage 1 into the same folder records afresh
             topics = ["joint_states", "egomotion/fixation", "babble/trial"]
-            recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing}, name=bag_name)
-            wait_output(recorder, [f"recording /{t} [" for t in ("joint_states", "egomotion/fixation")], 90, graph)
+            recorder = start_recorder(graph, bag, topics, timing, f"recorder_{bag_name}", topics[:2])
             babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": options.seed}
-            babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=f"babbler_{design}")
-            relay = LogRelay(babbler, (r"trial \d+/\d+", r"babbling done"), emit, f"  babbler ({design}): ")
+            name = f"babbler_{design}"
+            relay = ProgressRelay.follow(graph.probe, name, BABBLER_MILESTONES, emit, f"  babbler ({design}): ")
+            babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=name, node_name=name)
             wait_exit(graph, babbler, 120 + 3 * session_s, (relay,))
             if recorder.stop(timeout=30) != 0:
                 raise DemoError(f"recorder of {bag_name} did not finalise:\n{recorder.stderr()[-2000:]}")
@@ -383,8 +219,6 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
 
 def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
     """The learned limbs and, on the simulated robot, the simulated wiring they should equal."""
-    from bhr_learning.stage1 import read_body_schema
-
     schema = read_body_schema(run / "body_schema.yaml")
     found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
     out: dict[str, Any] = {"limbs": found, "readout": schema.get("readout")}
@@ -396,20 +230,12 @@ def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
 
 
 def simulated_truth() -> list[list[int]]:
-    from bhr_driver.robot_model import RobotDescription
-    from bhr_driver.sim.chain import load_sim_config
-    from bhr_learning.babbling import truth_limbs_from_sim
-
     truth, _ = truth_limbs_from_sim(load_sim_config(None), RobotDescription.load())
     return sorted(sorted(limb) for limb in truth)
 
 
 def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: Say) -> dict[str, Any]:
     """The study's Figure-34 sweep (and Figures 14, 28, 29, 32, 33, Tables 1-2) on the recorded sessions."""
-    from bhr_learning.babbling import BabblingData
-    from bhr_learning.learner_node import TrainingOptions, load_babbling_rows
-    from bhr_learning.stage1 import run_sweep
-
     plan = options.plan
     truth = simulated_truth() if options.sim else None
     if truth is None:
@@ -455,17 +281,12 @@ def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: S
 
 
 def _motor_ids(joint_names: list[str]) -> list[int]:
-    from bhr_driver.robot_model import RobotDescription
-
     ids = {j.name: j.servo_id for j in RobotDescription.load().joints}
     return [ids[n] for n in joint_names]
 
 
 # -- stage 2 ------------------------------------------------------------------------------------------
 def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
-    from bhr_ws.graph import NodeGraph
-    from bhr_ws.world_check import check_inverse, within_bound
-
     plan = options.plan
     bag = run / "bags" / "exploration"
     if bag.exists():
@@ -476,10 +297,9 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         timing = _start_robot(graph, options, "sit", 10.0)
         graph.start("marker_tracker", timing)
         topics = ["joint_states", "joint_commands", "markers"]
-        recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing})
-        wait_output(recorder, ["recording /joint_states [", "recording /markers ["], 90, graph)
+        recorder = start_recorder(graph, bag, topics, timing, "recorder", ["joint_states", "markers"])
+        relay = ProgressRelay.follow(graph.probe, "explorer", EXPLORER_MILESTONES, emit, "  explorer: ")
         explorer = graph.start("explorer", {"poses": plan.poses, "seed": options.seed, "out": str(run), **timing})
-        relay = LogRelay(explorer, (r"pose \d+/\d+", r"stop", r"exploration finished"), emit, "  explorer: ")
         wait_exit(graph, explorer, 120 + 10 * plan.poses, (relay,))
         if recorder.stop(timeout=30) != 0:
             raise DemoError(f"recorder of the exploration did not finalise:\n{recorder.stderr()[-2000:]}")
@@ -490,13 +310,12 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         check = check_inverse(
             graph.probe, run, targets=plan.check_targets, seed=options.seed, say=lambda t: emit(f"  check: {t}")
         )
-    check["within_bound"] = within_bound(check)
-    (run / "stage2_check.json").write_text(json.dumps(check, indent=2) + "\n")
-    stats = check["reprojection_px"]
+    check.write(run / CHECK_FILE)
+    stats = check.reprojection_px
     emit(
         f"stage 2: re-projection error median {stats['median']:.1f} px, 95th percentile {stats['p95']:.1f} px "
         f"({stats['missing']} of {stats['n'] + stats['missing']} hand positions lost; bound "
-        f"{check['bound']['median']:.0f} / {check['bound']['p95']:.0f} px)"
+        f"{check.bound['median']:.0f} / {check.bound['p95']:.0f} px)"
     )
     summary = json.loads((run / "stage2_summary.json").read_text())
     return {
@@ -504,14 +323,12 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         "samples": summary.get("samples"),
         "limits": summary.get("limits"),
         "reprojection_px": stats,
-        "within_bound": check["within_bound"],
+        "within_bound": check.within_bound,
     }
 
 
 # -- stage 3 ------------------------------------------------------------------------------------------
 def run_stage3(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
-    from bhr_ws.imitate import run_imitation
-
     missing = [n for n in ("ponnet_inverse.json", "limit_points.yaml") if not (run / n).exists()]
     if missing:
         raise DemoError(f"stage 3 needs stage 2's {', '.join(missing)} in {run}: run `bhr demo --stage 2` first")
@@ -542,30 +359,39 @@ RUNNERS: dict[int, Callable[[Path, DemoOptions, Say], dict[str, Any]]] = {1: run
 # -- the whole demo -----------------------------------------------------------------------------------
 def run_demo(options: DemoOptions, argv: list[str], emit: Say = say) -> int:
     """Run the chosen stages into ``options.out``; returns the exit code (0 all done, 1 failed, 130 Ctrl-C)."""
-    from bhr_ws.graph import GraphError
-
     run = options.out
-    record = RunRecord(run, options, argv)
+    path = run / RUN_FILE
+    plan = asdict(options.plan)
+    command = "bhr " + " ".join(argv)
+    record = RunRecord.resume(
+        path, command=command, seed=options.seed, quick=options.quick, robot=options.robot, plan=plan
+    )
+    record.write(path)
+
+    def mark(stage: int, status: str, wall_s: float | None = None, message: str = "", **details: Any) -> None:
+        record.set_stage(stage, status, wall_s, message, **details)
+        record.write(path)
+
     started = time.monotonic()
     mode = f"simulated robot at {options.rtf:g}x real time" if options.sim else f"real robot on {options.port}"
     emit(f"run folder {run}; {mode}; seed {options.seed}; {'quick' if options.quick else 'full'} run")
     code = 0
     for stage in options.stages:
         emit(f"== stage {stage}/3: {STAGE_NAMES[stage]} ==")
-        record.stage(stage, "running")
+        mark(stage, "running")
         t0 = time.monotonic()
         try:
             if not options.sim:
                 operator_ready(stage, emit)
             details = RUNNERS[stage](run, options, emit)
         except KeyboardInterrupt:
-            record.stage(stage, "interrupted", time.monotonic() - t0, "stopped by Ctrl-C; every child was stopped")
+            mark(stage, "interrupted", time.monotonic() - t0, "stopped by Ctrl-C; every child was stopped")
             emit(f"stage {stage} interrupted after {time.monotonic() - t0:.0f} s; every child process was stopped")
             code = 130
             break
         except (DemoError, GraphError, OSError, ValueError, RuntimeError) as exc:
             message = str(exc).strip()
-            record.stage(stage, "failed", time.monotonic() - t0, message)
+            mark(stage, "failed", time.monotonic() - t0, message)
             emit(f"stage {stage} FAILED after {time.monotonic() - t0:.0f} s: {message.splitlines()[0]}")
             for line in message.splitlines()[1:12]:
                 emit(f"  {line}")
@@ -574,13 +400,14 @@ def run_demo(options: DemoOptions, argv: list[str], emit: Say = say) -> int:
             code = 1
             break
         wall = time.monotonic() - t0
-        record.stage(stage, "done", wall, "", **details)
+        mark(stage, "done", wall, "", **details)
         emit(f"stage {stage} done in {wall:.0f} s")
     record.finish()
+    record.write(path)
     report = write_report_safely(run, emit)
     walls = ", ".join(
-        f"stage {s} {e['status']}" + (f" {e['wall_s']:.0f} s" if e.get("wall_s") is not None else "")
-        for s, e in sorted(record.data["stages"].items())
+        f"stage {s} {e.status}" + (f" {e.wall_s:.0f} s" if e.wall_s is not None else "")
+        for s, e in sorted(record.stages.items())
     )
     emit(f"{walls}; total {time.monotonic() - started:.0f} s")
     if report is not None:
@@ -598,8 +425,6 @@ def operator_ready(stage: int, emit: Say) -> None:
 def write_report_safely(run: Path, emit: Say) -> Path | None:
     """Write ``report.html``; a report problem is printed, never hides the run's own result."""
     try:
-        from bhr_ws.report import write_report
-
         return write_report(run)
     except KeyboardInterrupt:
         emit("report not written (interrupted); `python -m bhr_ws.report RUN` writes it")

@@ -3,14 +3,11 @@
 Held-out marker features (the rows ``learn_stage2`` kept for validation, never trained on) whose two markers lie
 wholly inside the camera image go through PONNET's inverse to joint angles (clamped to the learned limits), the
 robot is sent there, and the marker tracker's centroids of the second frame after the joints settle are compared
-with the targets. A marker cut by the image border is seen as its visible part (bhr_perception.markers): its
-centroid moves inward and its size shrinks, so the row is not where the hand was, and the tracker does not start
-a track on a cut disc. Such targets (19-45 % of the held-out rows of a demo run) measured the border, not PONNET.
-Replayed offline on seventeen run folders (``python -m bhr_ws.world_check RUN... [--border-targets]``), drawing
-from every held-out row lost 0-9 hand positions per folder (56 of 540 in all); drawing only targets wholly in view
-lost 0-2 (16 of 540), with the median (2.8-8.5 px against 3.5-8.2) and 95th percentile (8.4-25.0 against 12.0-25.7
-px) in the same range. The offline replay (:func:`replay_check`) renders each pose as reached and starts the
-tracker afresh on it: a pessimistic stand-in for the node graph.
+with the targets. A marker cut by the image border is seen as its visible part (bhr_perception.markers), so such
+rows would measure the border, not PONNET. The offline replay (:func:`replay_check`) renders each pose as reached
+and starts the tracker afresh on it: a pessimistic stand-in for the node graph. :class:`WorldCheck` is the
+check's file, ``stage2_check.json`` (its one reader and writer). See docs/design.md, "Stage 2" and
+docs/findings.md for what the replay measured.
 """
 
 from __future__ import annotations
@@ -20,7 +17,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +29,114 @@ from bhr_ws.graph import GraphError
 #: What ``bhr demo`` and the stage 2 integration test accept (see tests/test_stage2_pipeline.py for how it was
 #: measured): median and 95th percentile of the re-projection error in px.
 REPROJECTION_BOUND_PX = {"median": 15.0, "p95": 80.0}
+CHECK_FILE = "stage2_check.json"
+#: Version 1 added the ``version`` field; files without it (version 0) have the same layout.
+CHECK_FILE_VERSION = 1
+
+
+class CheckFileError(ValueError):
+    """``stage2_check.json`` lacks a key or holds something else than the check writes (the message says which)."""
+
+
+@dataclass(frozen=True)
+class TargetPool:
+    """Where the check's targets were drawn from: the held-out rows, and those wholly in the camera image."""
+
+    held_out: int
+    whole_in_view: int
+    image_size: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class WorldCheck:
+    """``stage2_check.json``: the figures of one check of PONNET's inverse through the world.
+
+    Each ``*_px`` statistic is :func:`bhr_learning.stage2.error_stats` (``n``, ``missing``, ``median``, ``p95``,
+    ``mean``, ``max``) over the hand positions: ``reprojection_px`` where the camera saw the hands against the
+    targets, ``cycle_error_px`` through the forward model (same targets), ``target_spread_px`` the targets'
+    distance from the image centre (what a model ignoring its input would score).
+    """
+
+    targets: int
+    target_pool: TargetPool
+    reprojection_px: dict[str, float]
+    cycle_error_px: dict[str, float]
+    target_spread_px: dict[str, float]
+    #: What the re-projection median and 95th percentile must stay under (:data:`REPROJECTION_BOUND_PX`).
+    bound: dict[str, float]
+    within_bound: bool
+    version: int = CHECK_FILE_VERSION
+
+    def statistics(self) -> dict[str, dict[str, float]]:
+        """Every statistic of the file by name, the re-projection error first."""
+        return {
+            "reprojection_px": self.reprojection_px,
+            "cycle_error_px": self.cycle_error_px,
+            "target_spread_px": self.target_spread_px,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        pool = self.target_pool
+        return {
+            "version": self.version,
+            "targets": self.targets,
+            "target_pool": {
+                "held_out": pool.held_out,
+                "whole_in_view": pool.whole_in_view,
+                "image_size": list(pool.image_size),
+            },
+            **self.statistics(),
+            "bound": self.bound,
+            "within_bound": self.within_bound,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any) -> WorldCheck:
+        """The check in ``data`` (a parsed ``stage2_check.json``).
+
+        Raises
+        ------
+        CheckFileError
+            A key is missing or of the wrong kind (named).
+        """
+        if not isinstance(data, dict):
+            raise CheckFileError(f"expected a JSON object, found {type(data).__name__}")
+        mappings = ("target_pool", "reprojection_px", "cycle_error_px", "target_spread_px", "bound")
+        wrong = [k for k in ("targets", *mappings, "within_bound") if k not in data]
+        wrong += [f"{k} (not a mapping)" for k in mappings if k in data and not isinstance(data[k], dict)]
+        if wrong:
+            raise CheckFileError(f"missing or malformed {', '.join(wrong)}")
+        version = data.get("version", 0)
+        if not isinstance(version, int) or version > CHECK_FILE_VERSION:
+            raise CheckFileError(f"version {version!r}: this code reads versions up to {CHECK_FILE_VERSION}")
+        pool = data["target_pool"]
+        try:
+            width, height = pool["image_size"]
+            target_pool = TargetPool(int(pool["held_out"]), int(pool["whole_in_view"]), (int(width), int(height)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckFileError(f"target_pool: expected held_out, whole_in_view, image_size [w, h] ({exc})") from None
+        return cls(
+            targets=int(data["targets"]),
+            target_pool=target_pool,
+            reprojection_px=data["reprojection_px"],
+            cycle_error_px=data["cycle_error_px"],
+            target_spread_px=data["target_spread_px"],
+            bound=data["bound"],
+            within_bound=bool(data["within_bound"]),
+            version=version,
+        )
+
+    def write(self, path: Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def read(cls, path: Path) -> WorldCheck:
+        """Read ``stage2_check.json``; raises OSError, or :class:`CheckFileError` (also for text that is not JSON)."""
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise CheckFileError(f"not valid JSON ({exc})") from None
+        return cls.from_dict(data)
 
 
 def stamp_s(msg: Any) -> float:
@@ -156,7 +261,7 @@ def plan_check(
     return CheckPlan(chosen, joints, names, len(features), int(inside.sum()), (width, height), forward, inverse)
 
 
-def check_result(plan: CheckPlan, observed: np.ndarray) -> dict[str, Any]:
+def check_result(plan: CheckPlan, observed: np.ndarray) -> WorldCheck:
     """The check's figures (``stage2_check.json``) from the markers ``observed`` at each of ``plan``'s poses."""
     from bhr_learning.ponnet import cycle_error
     from bhr_learning.stage2 import error_stats, reprojection_errors
@@ -164,29 +269,27 @@ def check_result(plan: CheckPlan, observed: np.ndarray) -> dict[str, Any]:
     width, height = plan.image_size
     centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     spread = np.hypot(*(plan.targets[:, [0, 1, 3, 4]].reshape(-1, 2) - centre).T)
-    return {
-        "targets": len(plan.targets),
-        "target_pool": {"held_out": plan.held_out, "whole_in_view": plan.whole_in_view, "image_size": [width, height]},
-        "reprojection_px": error_stats(reprojection_errors(plan.targets, observed)),
-        "cycle_error_px": error_stats(cycle_error(plan.forward, plan.inverse, plan.targets)),
-        "target_spread_px": error_stats(spread),
-        "bound": REPROJECTION_BOUND_PX,
-    }
+    reprojection = error_stats(reprojection_errors(plan.targets, observed))
+    return WorldCheck(
+        targets=len(plan.targets),
+        target_pool=TargetPool(plan.held_out, plan.whole_in_view, (width, height)),
+        reprojection_px=reprojection,
+        cycle_error_px=error_stats(cycle_error(plan.forward, plan.inverse, plan.targets)),
+        target_spread_px=error_stats(spread),
+        bound=dict(REPROJECTION_BOUND_PX),
+        within_bound=within_bound(reprojection),
+    )
 
 
-def check_inverse(probe, run_dir: Path, *, targets: int, seed: int = 0, say=None) -> dict[str, Any]:
+def check_inverse(probe, run_dir: Path, *, targets: int, seed: int = 0, say=None) -> WorldCheck:
     """Drive the robot of ``probe``'s graph to ``targets`` held-out features of ``run_dir``; the errors.
 
     The targets come from :func:`plan_check`, for the size of one ``camera/image_raw`` frame.
 
     Returns
     -------
-    dict
-        ``targets`` (count), ``target_pool`` (held-out rows, how many were wholly in view, the image size),
-        ``reprojection_px`` (median, p95, max, n, missing: per-hand statistics from
-        :func:`bhr_learning.stage2.error_stats`), ``cycle_error_px`` (through the forward model, same targets),
-        ``target_spread_px`` (the targets' distance from the image centre: what a model ignoring its input
-        would score) and ``bound``.
+    WorldCheck
+        What ``stage2_check.json`` holds.
     """
     from sensor_msgs.msg import Image, JointState
     from visualization_msgs.msg import ImageMarker
@@ -204,7 +307,7 @@ def check_inverse(probe, run_dir: Path, *, targets: int, seed: int = 0, say=None
     return check_result(plan, np.stack(observed))
 
 
-def replay_check(run_dir: Path, *, targets: int, seed: int = 0, border_targets: bool = False) -> dict[str, Any]:
+def replay_check(run_dir: Path, *, targets: int, seed: int = 0, border_targets: bool = False) -> WorldCheck:
     """:func:`check_inverse` offline: each pose rendered in the simulated sit world, markers by the real tracker.
 
     Each commanded pose counts as reached and the tracker starts afresh on it (two frames of the same image), so
@@ -231,9 +334,8 @@ def replay_check(run_dir: Path, *, targets: int, seed: int = 0, border_targets: 
     return check_result(plan, np.array(observed))
 
 
-def within_bound(check: dict[str, Any]) -> bool:
-    """The re-projection median and 95th percentile are inside :data:`REPROJECTION_BOUND_PX`."""
-    stats = check["reprojection_px"]
+def within_bound(stats: Mapping[str, float]) -> bool:
+    """The re-projection ``stats``' median and 95th percentile are inside :data:`REPROJECTION_BOUND_PX`."""
     return bool(stats["median"] < REPROJECTION_BOUND_PX["median"] and stats["p95"] < REPROJECTION_BOUND_PX["p95"])
 
 
@@ -264,12 +366,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{run}: {exc}", file=sys.stderr)
             failed += 1
             continue
-        results[str(run)] = check
-        stats, pool = check["reprojection_px"], check["target_pool"]
+        results[str(run)] = check.to_dict()
+        stats, pool = check.reprojection_px, check.target_pool
         print(
             f"{run}: median {stats['median']:.1f} px, 95th percentile {stats['p95']:.1f} px, "
             f"{stats['missing']} of {stats['n'] + stats['missing']} hand positions lost "
-            f"({pool['whole_in_view']} of {pool['held_out']} held-out rows wholly in view)"
+            f"({pool.whole_in_view} of {pool.held_out} held-out rows wholly in view)"
         )
     if args.json:
         args.json.write_text(json.dumps(results, indent=1) + "\n")

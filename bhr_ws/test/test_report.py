@@ -3,7 +3,7 @@
 A module fixture builds one complete run folder: stage 1 with ``run_sweep`` on two short simulated babbling
 sessions (geometric fixation, 2 restarts, 2 small grids) plus ``write_body_schema`` and the learner's
 ``write_babbling_data``; stage 2 with ``learn_stage2`` on a small synthetic exploration bag (a small network,
-few epochs) plus a ``stage2_check.json`` shaped as bhr_ws.world_check writes it; stage 3 with a hand-made
+few epochs) plus a ``stage2_check.json`` written by bhr_ws.world_check's writer; stage 3 with a hand-made
 ``dtw.json`` / ``dtw.csv`` and three small PNGs (the imitator writes the real ones). Partial and broken folders
 are copies of it with files removed or damaged.
 """
@@ -22,6 +22,7 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from bhr_ws.report import main, render_report, write_report
+from bhr_ws.world_check import TargetPool, WorldCheck
 
 LABELS = ["push", "pull", "lift-left", "lift-right"]
 SEC = 1_000_000_000
@@ -183,11 +184,15 @@ def full_run(tmp_path_factory) -> Path:
     limits.record_stop("r_elbow", "min", StopEvidence(math.radians(-52.0), -0.95, 12.0, 0.08))
     write_limits(limits, run / "limits.yaml")
     learn_stage2(run / "bags" / "exploration", run, seed=1, epochs=20, hidden=8)
-    check = {"reprojection_px": {"median": 4.2, "p95": 21.0, "max": 40.3, "n": 58, "missing": 2}, "targets": 30}
-    check["target_pool"] = {"held_out": 110, "whole_in_view": 81, "image_size": [640, 480]}
-    check["bound"] = {"median": 15.0, "p95": 80.0}
-    check["within_bound"] = True
-    (run / "stage2_check.json").write_text(json.dumps(check))
+    WorldCheck(
+        targets=30,
+        target_pool=TargetPool(held_out=110, whole_in_view=81, image_size=(640, 480)),
+        reprojection_px={"median": 4.2, "p95": 21.0, "max": 40.3, "n": 58, "missing": 2},
+        cycle_error_px={"median": 2.1, "p95": 6.0, "max": 9.5, "n": 60, "missing": 0},
+        target_spread_px={"median": 181.0, "p95": 260.0, "max": 290.0, "n": 60, "missing": 0},
+        bound={"median": 15.0, "p95": 80.0},
+        within_bound=True,
+    ).write(run / "stage2_check.json")
     # Stage 3 and the record.
     write_stage3(run)
     done = {"status": "done", "wall_s": 10.0, "message": ""}
@@ -347,11 +352,9 @@ def test_console_entry_rewrites_the_report(full_run, tmp_path, capsys):
 
 
 def test_table3_and_figure34_verdicts_by_hand(tmp_path):
-    # Pull's robot motion is nearer the push demonstration (3.0 < 3.5); the human columns come in another order.
-    robot = ["push", "pull", "lift-left", "lift-right"]
-    human = ["lift-right", "push", "pull", "lift-left"]
-    matrix = [[7.0, 1.0, 4.0, 6.0], [6.0, 3.0, 3.5, 5.0], [8.0, 6.0, 5.0, 1.5], [2.0, 7.0, 6.0, 9.0]]
-    (tmp_path / "dtw.json").write_text(json.dumps({"robot_labels": robot, "human_labels": human, "matrix": matrix}))
+    # Pull's robot motion is nearer the push demonstration (3.0 < 3.5).
+    matrix = [[1.0, 4.0, 6.0, 7.0], [3.0, 3.5, 5.0, 6.0], [6.0, 5.0, 1.5, 8.0], [7.0, 6.0, 9.0, 2.0]]
+    (tmp_path / "dtw.json").write_text(json.dumps({"labels": LABELS, "matrix": matrix}))
     sweep = tmp_path / "stage1_sweep"
     sweep.mkdir()
     rows = ["dataset,method,grid,mean_score,std,restarts,abs_corr_mean,network_effects_mean,diverged,mean_converged"]

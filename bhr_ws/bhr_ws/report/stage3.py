@@ -1,0 +1,290 @@
+"""Stage 3 in the report: Table 3 (DTW of the robot's motions against the human demonstrations) and Figures 35-37.
+
+How the verdicts are reached: each robot motion's DTW to its own demonstration is the minimum of its row and of
+its column (the study's ordering; absolute values depend on the normalisation). See docs/design.md, "Stage 3".
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from bhr_ws.report.page import Markup, Verdict, block, guard, image, join, num, short, table, tag
+from bhr_ws.report.run_folder import DtwTable, RunFolder, SectionError, as_float, as_matrix
+from bhr_ws.report.study import FIGURE_NUMBERS, STUDY_TABLE3, STUDY_TABLE3_OFF, figure_groups
+
+__all__ = ["section"]
+
+
+def section(run: RunFolder) -> Markup:
+    """Stage 3's Table 3 and Figures 35-37, with verdicts."""
+    run.check_expected([])
+    read = None
+    parts: list[Any] = []
+    try:
+        read = run.dtw()
+    except SectionError as exc:
+        what, _, why = str(exc).partition(": ")
+        run.missing(what, why)
+        parts.append(tag("p", str(exc), cls="absent"))
+    parts.append(guard(run, _table3, run, read))
+    # Which figures to expect follows the imitated motions (the four standard ones when nothing says otherwise).
+    groups = figure_groups(read.rows if read is not None else list(STUDY_TABLE3))
+    for n in FIGURE_NUMBERS:
+        if n in groups:
+            parts.append(guard(run, _figure35_37, run, read, n, groups[n]))
+        elif run.exists(f"figure{n}.png"):
+            parts.append(tag("p", f"figure{n}.png is here but no imitated motion belongs to it.", cls="note"))
+        else:
+            parts.append(
+                tag(
+                    "p",
+                    f"Figure {n}: not written, as this run imitated only {len(read.rows)} motion(s) "
+                    "(the figures split the motions three ways).",
+                    cls="note",
+                )
+            )
+    return join(parts)
+
+
+def _diagonal_checks(
+    rows: list[str], cols: list[str], m: list[list[float]]
+) -> list[tuple[str, bool | None, bool | None]]:
+    """Per robot motion: is its own demonstration the row minimum, and is it the column minimum?"""
+    out = []
+    for i, label in enumerate(rows):
+        if label not in cols:
+            out.append((label, None, None))
+            continue
+        j = cols.index(label)
+        d = m[i][j]
+        row_min = all(d < v for k, v in enumerate(m[i]) if k != j)
+        col_min = all(d < m[k][j] for k in range(len(rows)) if k != i)
+        out.append((label, row_min, col_min))
+    return out
+
+
+def _normalisation_text(normalisation: Any, scope: str) -> str:
+    """How dtw.json's trajectories were normalised, in words (files without the key: per-axis z-scores)."""
+    if normalisation == "common":
+        return f"every axis centred and divided by one scale, all being image pixels ({scope} statistics)"
+    if normalisation in (None, "zscore"):
+        return f"trajectories z-scored per axis ({scope} statistics)"
+    return f"trajectories normalised by {normalisation} ({scope} statistics)"
+
+
+def _matrix_table(rows: list[str], cols: list[str], m: list[list[float]]) -> Markup:
+    """The robot x human matrix: own demonstration shaded, each row's minimum outlined, the two checks."""
+    checks = _diagonal_checks(rows, cols, m)
+
+    def yes_no(flag: bool | None) -> Any:
+        return "-" if flag is None else ("yes" if flag else "no", "good" if flag else "bad")
+
+    out = []
+    for i, label in enumerate(rows):
+        row_min = min(range(len(cols)), key=lambda j: m[i][j]) if cols else None
+        cells: list[Any] = [label]
+        for j, v in enumerate(m[i]):
+            own = "" if cols[j] != label else "own-min" if checks[i][1] and checks[i][2] else "own-not"
+            cls = " ".join(c for c in (own, "rowmin" if j == row_min else "") if c)
+            cells.append((f"{v:.2f}", cls or None))
+        out.append([*cells, yes_no(checks[i][1]), yes_no(checks[i][2])])
+    return table(["robot \\ human", *cols, "own is row min", "own is column min"], out, cls="matrix")
+
+
+def _per_label(value: Any, label: str) -> str:
+    """One motion's entry of a per-motion mapping: a number, or ``key value, ...`` for a small mapping."""
+    entry = value.get(label) if isinstance(value, dict) else None
+    if entry is None:
+        return "-"
+    if isinstance(entry, dict):
+        return ", ".join(f"{k} {short(v, 40)}" for k, v in entry.items())
+    return short(entry, 80)
+
+
+def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
+    shows = (
+        "DTW (Euclidean local cost, divided by the warping path length K) between the robot's own observed hand "
+        "trajectory (rows) and each human demonstration (columns); own demonstration shaded (green: the minimum of "
+        "its row and column, red: not), each row's minimum outlined."
+    )
+    study_text = (
+        "Diagonal (each robot motion vs its own demonstration) "
+        + " / ".join(f"{k} {v:.2f}" for k, v in STUDY_TABLE3.items())
+        + f"; off-diagonal {STUDY_TABLE3_OFF[0]:.2f}..{STUDY_TABLE3_OFF[1]:.2f}: every motion closest to its own."
+    )
+    if read is None:
+        why = run.problems.get("dtw.json") or run.problems.get("dtw.csv") or "absent"
+        return block(
+            "Table 3: DTW of robot vs human motions",
+            shows,
+            study_text,
+            "No DTW matrix in this run.",
+            Verdict("not available", f"dtw.json / dtw.csv: {why}"),
+            anchor="table-3",
+        )
+    rows, cols, m, data = read.rows, read.cols, read.matrix, read.data
+    checks = _diagonal_checks(rows, cols, m)
+    judged = [c for c in checks if c[1] is not None]
+    both = [c for c in judged if c[1] and c[2]]
+    diag = {label: m[i][cols.index(label)] for i, label in enumerate(rows) if label in cols}
+    off = [m[i][j] for i in range(len(rows)) for j in range(len(cols)) if cols[j] != rows[i]]
+    ours = (
+        "Diagonal "
+        + " / ".join(f"{k} {v:.2f}" for k, v in diag.items())
+        + (f"; off-diagonal {min(off):.2f}..{max(off):.2f}" if off else "")
+        + f" ({read.source})."
+    )
+    if not judged:
+        verdict = Verdict("not available", "no robot motion has a demonstration of the same name")
+    elif len(both) == len(judged):
+        verdict = Verdict(
+            "matched", f"every robot motion ({len(judged)}) is closest to its own demonstration in its row and column"
+        )
+    elif both:
+        names = ", ".join(c[0] for c in judged if not (c[1] and c[2]))
+        verdict = Verdict("partly", f"{len(both)} of {len(judged)} motions closest to their own; not: {names}")
+    else:
+        verdict = Verdict("not matched", "no robot motion is closest to its own demonstration")
+    side = [
+        [
+            label,
+            num(STUDY_TABLE3.get(label), 2),
+            num(diag.get(label), 2),
+            num(min((v for j, v in enumerate(m[i]) if cols[j] != label), default=None), 2),
+        ]
+        for i, label in enumerate(rows)
+    ]
+    scope = data.get("scope")
+    compared = data.get("columns") if isinstance(data.get("columns"), str) else "human demonstrations"
+    body: list[Any] = [
+        tag(
+            "p",
+            f"Rows: the robot's executed motions; columns: {compared}"
+            + (f"; {_normalisation_text(data.get('normalisation'), scope)}." if isinstance(scope, str) else "."),
+            cls="note",
+        ),
+        _matrix_table(rows, cols, m),
+    ]
+    if any(label in STUDY_TABLE3 for label in rows):
+        body += [
+            tag("h4", "Beside the study's Table 3"),
+            table(["motion", "study: own", "ours: own", "ours: nearest other"], side),
+        ]
+    body += [
+        tag(
+            "p",
+            f"The study's off-diagonal values lie in {STUDY_TABLE3_OFF[0]:.2f}..{STUDY_TABLE3_OFF[1]:.2f}. "
+            "Absolute values depend on how the trajectories are normalised; the claim that carries over is the "
+            "ordering (each motion nearest its own demonstration).",
+            cls="note",
+        ),
+    ]
+    flag = data.get("every_diagonal_is_minimum")
+    if isinstance(flag, bool):
+        body.append(tag("p", f"dtw.json's own check, every diagonal the minimum of its row and column: {flag}."))
+    # The same matrix with the other normalisation, when dtw.json carries it.
+    other = next((k for k in data if k.startswith("matrix_") and k != f"matrix_{scope}"), None)
+    if other is not None:
+        try:
+            o_rows, o_cols, o_m = as_matrix(data[other], rows, cols, f"dtw.json {other}")
+            body += [
+                tag("h4", f"The same with {other.removeprefix('matrix_')} normalisation ({other})"),
+                _matrix_table(o_rows, o_cols, o_m),
+            ]
+        except SectionError as exc:
+            body.append(tag("p", str(exc), cls="absent"))
+    retarget = data.get("retargeting") if isinstance(data.get("retargeting"), dict) else {}
+    residual = as_float(retarget.get("residual_px"))
+    per_motion_keys = [
+        (k, title)
+        for k, title in (
+            ("samples", "samples"),
+            ("clamped", "targets clamped"),
+            ("joint_clamped", "joints clamped"),
+            ("lost_markers", "markers lost"),
+        )
+        if isinstance(data.get(k), dict)
+    ]
+    if residual is not None:
+        body.append(
+            tag(
+                "p",
+                f"Retargeting (2-D affine fit of the human's 8 limit points onto the robot's): RMS "
+                f"residual {residual:.1f} px.",
+            )
+        )
+    if per_motion_keys:
+        body += [
+            tag("h4", "Per motion"),
+            table(
+                ["motion", *(t for _, t in per_motion_keys)],
+                [[label, *(_per_label(data[k], label) for k, _ in per_motion_keys)] for label in rows],
+                cls="kv",
+            ),
+        ]
+    # What the page shows above, or needs no showing (the study's own numbers, the checks' parts).
+    used = {
+        "matrix",
+        "labels",
+        "rows",
+        "columns",
+        "scope",
+        "every_diagonal_is_minimum",
+        "study_table3",
+        "diagonal",
+        "off_diagonal_range",
+        "nearest",
+        "diagonal_is_row_minimum",
+        "diagonal_is_column_minimum",
+        *(k for k, _ in per_motion_keys),
+    }
+    rest = [[k, short(v)] for k, v in data.items() if k not in used and not k.startswith("matrix_")]
+    if rest:
+        body.append(
+            tag(
+                "details",
+                join([tag("summary", "Everything else in dtw.json"), table(["key", "value"], rest, cls="kv")]),
+            )
+        )
+    return block("Table 3: DTW of robot vs human motions", shows, study_text, ours, verdict, body, anchor="table-3")
+
+
+def _figure35_37(run: RunFolder, read: DtwTable | None, number: int, motions: list[str]) -> Markup:
+    rel = f"figure{number}.png"
+    img = image(run, rel, "3", f"Figure {number}")
+    what = " and ".join(motions)
+    shows = (
+        f"Human demonstration vs the robot's imitation of {what}: both normalised trajectories (as Table 3 "
+        "compared them) with the DTW alignment links between them."
+    )
+    standard = [k for k in motions if k in STUDY_TABLE3]
+    if standard:
+        study = (
+            f"The robot's {what} follows the human's (Table 3: "
+            + ", ".join(f"{k} {STUDY_TABLE3[k]:.2f}" for k in standard)
+            + ")."
+        )
+    else:
+        study = "The study's Figures 35-37 show its push, pull and lift; this run imitated other motions."
+    if read is None:
+        verdict = Verdict("not available", "no DTW matrix to judge it by")
+        ours = "No DTW matrix."
+    else:
+        checks = {c[0]: c for c in _diagonal_checks(read.rows, read.cols, read.matrix)}
+        present = [k for k in motions if k in checks and checks[k][1] is not None]
+        if not present:
+            verdict = Verdict("not available", f"no demonstration named {' / '.join(motions)} in Table 3")
+            ours = "Nothing to compare in Table 3."
+        else:
+            good = [k for k in present if checks[k][1] and checks[k][2]]
+            ours = ", ".join(
+                f"{k} {read.matrix[read.rows.index(k)][read.cols.index(k)]:.2f} to its own demonstration"
+                for k in present
+            )
+            if len(good) == len(motions):
+                verdict = Verdict("matched", "closest to its own demonstration in Table 3 (row and column)")
+            elif good:
+                verdict = Verdict("partly", f"only {', '.join(good)} closest to its own demonstration")
+            else:
+                verdict = Verdict("not matched", "not closest to its own demonstration in Table 3")
+    return block(f"Figure {number}: {what}", shows, study, ours, verdict, [img], anchor=f"figure-{number}")
