@@ -77,3 +77,22 @@ def test_the_offline_replay_reports_the_check(stage2_run, tmp_path, capsys):
     captured = capsys.readouterr()
     assert f"{empty}: missing stage-2 output" in captured.err and "run stage 2 first" in captured.err
     assert str(stage2_run) in captured.out
+
+
+def test_the_check_file_is_written_and_read_back(stage2_run, tmp_path):
+    check = world_check.replay_check(stage2_run, targets=4)
+    path = tmp_path / world_check.CHECK_FILE
+    check.write(path)
+    data = json.loads(path.read_text())
+    assert data["version"] == world_check.CHECK_FILE_VERSION and data["within_bound"] == check.within_bound
+    back = world_check.WorldCheck.read(path)
+    assert back.target_pool == check.target_pool and back.reprojection_px["n"] == check.reprojection_px["n"]
+    assert back.to_dict() == data
+    # A file from before the version field reads as version 0; a damaged one names what is missing.
+    del data["version"]
+    assert world_check.WorldCheck.from_dict(data).version == 0
+    with pytest.raises(world_check.CheckFileError, match="missing or malformed targets, target_pool, reprojection_px"):
+        world_check.WorldCheck.from_dict({"bound": 15.0})
+    path.write_text("{")
+    with pytest.raises(world_check.CheckFileError, match="not valid JSON"):
+        world_check.WorldCheck.read(path)
