@@ -131,7 +131,7 @@ def test_the_learner_node_answers_while_it_trains(quick_run, ros_graph, tmp_path
 
 
 def test_ponnet_reaches_its_targets_through_the_world(quick_run):
-    from bhr_learning.exploration import read_limits
+    from bhr_learning.stage2.limits import read_limits
     from bhr_ws.world_check import REPROJECTION_BOUND_PX
 
     run, _ = quick_run

@@ -93,7 +93,7 @@ def check_learned_limits(run_dir: Path, driver_log: str, bag: Path) -> None:
     guarantee (every goal on the wire) is test_exploration_chain's.
     """
     from bhr_learning.bags import open_bag
-    from bhr_learning.exploration import read_limits
+    from bhr_learning.stage2.limits import read_limits
 
     limits = read_limits(run_dir / "limits.yaml")
     stops = {s.joint: s.stops_deg for s in load_sim_config(None).servos}

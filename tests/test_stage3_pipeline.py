@@ -1,7 +1,7 @@
 """Stage 3 on the simulated robot: real motion capture imitated through the node graph, and bad input.
 
 The run folder is the ``stage2_run`` fixture: quick stage-2 outputs, PONNET trained on
-:func:`bhr_learning.ponnet.simulated_exploration` (the sit renderer's truth, 400 rows, 300 epochs: a few seconds),
+:func:`bhr_ws.sim_world.simulated_exploration` (the sit renderer's truth, 400 rows, 300 epochs: a few seconds),
 the limit points, the simulated body's stops as ``limits.yaml`` and a validation CSV, as
 :func:`bhr_learning.stage2.learn_stage2` writes them. One graph on loopback DDS on the simulation's clock (RTF 2):
 ``dynamixel_driver port:=sim``, ``camera source:=sim scene:=sit``, ``marker_tracker``, then the ``imitator`` with

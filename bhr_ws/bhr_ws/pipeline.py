@@ -463,6 +463,7 @@ def _motor_ids(joint_names: list[str]) -> list[int]:
 
 # -- stage 2 ------------------------------------------------------------------------------------------
 def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
+    from bhr_learning.stage2 import read_stage2_summary
     from bhr_ws.graph import NodeGraph
     from bhr_ws.world_check import check_inverse, within_bound
 
@@ -498,11 +499,11 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         f"({stats['missing']} of {stats['n'] + stats['missing']} hand positions lost; bound "
         f"{check['bound']['median']:.0f} / {check['bound']['p95']:.0f} px)"
     )
-    summary = json.loads((run / "stage2_summary.json").read_text())
+    summary = read_stage2_summary(run / "stage2_summary.json")
     return {
         "bag": str(bag),
-        "samples": summary.get("samples"),
-        "limits": summary.get("limits"),
+        "samples": summary.samples,
+        "limits": summary.limits,
         "reprojection_px": stats,
         "within_bound": check["within_bound"],
     }

@@ -129,9 +129,9 @@ def plan_check(
     PonnetFileError, LimitsError, Stage2Error
         A stage-2 file is damaged.
     """
-    from bhr_learning.exploration import read_limits
-    from bhr_learning.ponnet import Ponnet
     from bhr_learning.stage2 import read_validation
+    from bhr_learning.stage2.limits import read_limits
+    from bhr_learning.stage2.ponnet import Ponnet
 
     needed = ("ponnet_forward.json", "ponnet_inverse.json", "ponnet_validation.csv", "limits.yaml")
     missing = [name for name in needed if not (run_dir / name).is_file()]
@@ -158,8 +158,8 @@ def plan_check(
 
 def check_result(plan: CheckPlan, observed: np.ndarray) -> dict[str, Any]:
     """The check's figures (``stage2_check.json``) from the markers ``observed`` at each of ``plan``'s poses."""
-    from bhr_learning.ponnet import cycle_error
     from bhr_learning.stage2 import error_stats, reprojection_errors
+    from bhr_learning.stage2.ponnet import cycle_error
 
     width, height = plan.image_size
     centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
@@ -252,9 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", type=Path, metavar="PATH", help="also write every result as JSON")
     args = parser.parse_args(argv)
-    from bhr_learning.exploration import LimitsError
-    from bhr_learning.ponnet import PonnetFileError
     from bhr_learning.stage2 import Stage2Error
+    from bhr_learning.stage2.limits import LimitsError
+    from bhr_learning.stage2.ponnet_files import PonnetFileError
 
     results, failed = {}, 0
     for run in args.runs:

@@ -148,10 +148,11 @@ def write_stage3(run: Path) -> None:
 def full_run(tmp_path_factory) -> Path:
     from bhr_driver.robot_model import RobotDescription
     from bhr_learning.babbling import simulate_babbling
-    from bhr_learning.exploration import LearnedLimits, StopEvidence, write_limits
     from bhr_learning.learner_node import write_babbling_data
     from bhr_learning.stage1 import learn_body_schema, run_sweep, write_body_schema
     from bhr_learning.stage2 import learn_stage2
+    from bhr_learning.stage2.limits import LearnedLimits, write_limits
+    from bhr_learning.stage2.stops import StopEvidence
 
     run = tmp_path_factory.mktemp("run")
     # Stage 1.

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from bhr_learning.exploration import read_limits
 from bhr_learning.stage2 import read_validation
+from bhr_learning.stage2.limits import read_limits
 from bhr_ws import world_check
 from bhr_ws.graph import GraphError
 from bhr_ws.world_check import plan_check, whole_in_view

@@ -9,7 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bhr_driver</exec_depend>
-  <!-- The babbling simulation and PONNET's simulated exploration render with bhr_perception. -->
+  <!-- The babbling simulation renders with bhr_perception (stage 2 does not import it). -->
   <exec_depend>bhr_perception</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -17,7 +17,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- Recorder, bag replay and datasets (bags.py, recorder_node.py, player.py, datasets.py). -->
+  <!-- Recorder, bag replay and datasets (bags.py, recorder_node.py, player.py, datasets.py); stage 2's
+       limits.yaml and limit_points.yaml. -->
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

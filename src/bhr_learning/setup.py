@@ -22,7 +22,7 @@ setup(
             "recorder = bhr_learning.recorder_node:main",
             "babbler = bhr_learning.babbler_node:main",
             "learner = bhr_learning.learner_node:main",
-            "explorer = bhr_learning.explorer_node:main",
+            "explorer = bhr_learning.stage2.explorer_node:main",
         ],
     },
 )

@@ -153,10 +153,10 @@ from bhr_imitation.retarget import (
     Retargeting,
     fit_linear_1d,
     fit_retargeting,
-    limit_points,
     plan_imitation,
     smooth,
 )
+from bhr_learning.stage2.limit_points import limit_points
 
 __all__ = [
     "ASSIGNMENT_MARGIN",
@@ -783,8 +783,10 @@ def load_stage2(
         A file is missing (named, with "run stage 2 first"), damaged or does not fit the others.
     """
     from bhr_driver.robot_model import RobotDescription, RobotDescriptionError
-    from bhr_learning.exploration import LimitsError, read_limit_points, read_limits
-    from bhr_learning.ponnet import Ponnet, PonnetFileError
+    from bhr_learning.stage2.limit_points import read_limit_points
+    from bhr_learning.stage2.limits import LimitsError, read_limits
+    from bhr_learning.stage2.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet_files import PonnetFileError
 
     run = Path(run_dir)
     need_forward = bool(refine_steps) or decouple_arms

@@ -355,7 +355,7 @@ class Imitator(Node):
 
     # -- the run ----------------------------------------------------------------------------------------------
     def _begin_motion(self, index: int, now: float) -> None:
-        from bhr_learning.exploration import PoseSequence, segment_durations
+        from bhr_learning.stage2.poses import PoseSequence, segment_durations
 
         self._motion, self._step, self._state = index, 0, "approach"
         plan = self._prep.plans[index]

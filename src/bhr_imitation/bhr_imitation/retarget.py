@@ -3,11 +3,9 @@
 The study fits a 2-D affine map (6 parameters, least squares) from the human's 8 limit points to the
 robot's 8 limit points found in stage 2, and maps the whole trajectory with it. Here:
 
-- **Limit points** (:func:`limit_points`): per hand, the samples where it is leftmost, rightmost, top
-  and bottom in the 2-D view, in the order of :data:`LIMIT_POINT_NAMES` (right hand first, as in the
-  PONNET features). "Top" is the highest point in the scene: the largest y when y points up (the
-  human's view, ``y_up=True``), the smallest y in image pixels (the robot's camera, ``y_up=False``).
-  Each row keeps all the sample's columns (x, y, size). The human's points should come from all the
+- **Limit points** (:func:`bhr_learning.stage2.limit_points.limit_points`, stage 2's definition, used
+  for the human too): per hand, the samples where it is leftmost, rightmost, top and bottom in the 2-D
+  view, in the order of :data:`LIMIT_POINT_NAMES`. The human's points should come from all the
   demonstrations together, as the robot's come from its whole explored workspace: a single lift has
   one still hand whose four extremes coincide.
 - **Position**: :func:`fit_affine_2d` over the 8 (x, y) pairs; the RMS residual (robot pixels) says how
@@ -32,10 +30,8 @@ from typing import Protocol
 import numpy as np
 
 from bhr_imitation.hands import HandTrajectories
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES
 
-LIMIT_POINT_NAMES = tuple(
-    f"{hand}_{extreme}" for hand in ("right", "left") for extreme in ("leftmost", "rightmost", "top", "bottom")
-)
 WORKSPACE_KINDS = ("box", "hull")
 SMOOTHING_METHODS = ("none", "moving_average", "savgol")
 
@@ -52,31 +48,6 @@ def _array(values: np.ndarray, name: str, columns: int | None = None) -> np.ndar
     if not np.isfinite(out).all():
         raise RetargetError(f"{name} contains non-finite values")
     return out
-
-
-def limit_points(right: np.ndarray, left: np.ndarray, *, y_up: bool = True) -> np.ndarray:
-    """The 8 extreme samples of the two hands' trajectories, rows in :data:`LIMIT_POINT_NAMES` order.
-
-    Parameters
-    ----------
-    right, left
-        Samples of each hand, shape (T, D) with D >= 2 (columns x, y, then e.g. size).
-    y_up
-        True when y grows upward (the human's view), False for image pixels (y grows downward).
-
-    Returns
-    -------
-    ndarray, shape (8, D)
-    """
-    rows = []
-    for name, samples in (("right", right), ("left", left)):
-        samples = _array(samples, f"{name} hand samples", 2)
-        top = np.argmax(samples[:, 1]) if y_up else np.argmin(samples[:, 1])
-        bottom = np.argmin(samples[:, 1]) if y_up else np.argmax(samples[:, 1])
-        rows += [samples[np.argmin(samples[:, 0])], samples[np.argmax(samples[:, 0])], samples[top], samples[bottom]]
-    if rows[0].shape != rows[4].shape:
-        raise RetargetError(f"the hands have different columns: {rows[0].shape[0]} and {rows[4].shape[0]}")
-    return np.stack(rows)
 
 
 def fit_affine_2d(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
@@ -339,7 +310,8 @@ def fit_retargeting(
     Parameters
     ----------
     human_points, robot_points
-        (8, 3) rows x, y, size in :data:`LIMIT_POINT_NAMES` order (see :func:`limit_points`).
+        (8, 3) rows x, y, size in :data:`LIMIT_POINT_NAMES` order (see
+        :func:`bhr_learning.stage2.limit_points.limit_points`).
     workspace
         ``"box"`` or ``"hull"``.
     workspace_samples
@@ -350,8 +322,9 @@ def fit_retargeting(
     """
     human = _array(human_points, "human limit points", 3)
     robot = _array(robot_points, "robot limit points", 3)
-    if human.shape[0] != 8 or robot.shape[0] != 8:
-        raise RetargetError(f"expected 8 limit points on each side, got {human.shape[0]} and {robot.shape[0]}")
+    count = len(LIMIT_POINT_NAMES)
+    if human.shape[0] != count or robot.shape[0] != count:
+        raise RetargetError(f"expected {count} limit points on each side, got {human.shape[0]} and {robot.shape[0]}")
     affine, residual = fit_affine_2d(human[:, :2], robot[:, :2])
     gain, offset, size_residual = fit_linear_1d(human[:, 2], robot[:, 2])
     clouds = workspace_samples if workspace_samples is not None else (robot[:4], robot[4:])

@@ -13,7 +13,7 @@ import pytest
 
 from bhr_imitation import imitation as im
 from bhr_imitation.demos import demo_bvh, write_demos
-from bhr_imitation.retarget import LIMIT_POINT_NAMES
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES
 
 
 # -- executed trajectory ---------------------------------------------------------------------------------------
@@ -207,7 +207,7 @@ def test_score_and_write_results(demos, tmp_path):
 
 # -- the PONNET adapter ----------------------------------------------------------------------------------------------
 def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     joints = [f"j{k}" for k in range(6)]
     inverse = Ponnet(list(im.FEATURES), joints, hidden=8, seed=1)
@@ -230,7 +230,7 @@ def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
 
 def test_size_weight_trades_the_size_error_for_x_and_y():
     """A size the arm cannot take where it is asked: weighted less, the refinement keeps x and y instead."""
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     joints = [f"j{k}" for k in range(6)]
     inverse = Ponnet(list(im.FEATURES), joints, hidden=8, seed=1)
@@ -312,7 +312,7 @@ def test_a_second_rehearsal_avoids_the_poses_lost_in_every_earlier_pass(monkeypa
 
 
 def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
@@ -423,7 +423,7 @@ def test_the_limb_to_marker_assignment_is_one_to_one_and_must_be_clear():
 
 @pytest.mark.parametrize("refine_steps", [0, 60])
 def test_decoupled_inverse_keeps_the_left_arm_when_only_the_right_target_changes(refine_steps):
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))

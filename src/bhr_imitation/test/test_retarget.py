@@ -7,7 +7,6 @@ import pytest
 
 from bhr_imitation.hands import HandTrajectories
 from bhr_imitation.retarget import (
-    LIMIT_POINT_NAMES,
     HandWorkspace,
     RetargetError,
     apply_affine_2d,
@@ -15,10 +14,11 @@ from bhr_imitation.retarget import (
     fit_affine_2d,
     fit_linear_1d,
     fit_retargeting,
-    limit_points,
     plan_imitation,
     smooth,
 )
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, limit_points
+from bhr_learning.stage2.limits import LimitsError
 
 AFFINE = np.array([[2.0, 0.5, 320.0], [-0.3, -1.5, 240.0]])
 
@@ -32,7 +32,7 @@ def test_limit_points_order_and_y_direction():
     np.testing.assert_array_equal(points[4:], left[[0, 1, 2, 3]])
     # In image pixels y grows downward: the top is the smallest y.
     np.testing.assert_array_equal(limit_points(right, left, y_up=False)[2:4], right[[3, 2]])
-    with pytest.raises(RetargetError, match="different columns"):
+    with pytest.raises(LimitsError, match="different columns"):
         limit_points(right, left[:, :2])
 
 

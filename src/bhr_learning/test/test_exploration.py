@@ -13,25 +13,16 @@ import math
 import numpy as np
 import pytest
 
-from bhr_learning.exploration import (
-    INTERPOLATIONS,
+from bhr_learning.stage2.exploration import Exploration, ExplorationConfig
+from bhr_learning.stage2.limit_points import (
     LIMIT_POINT_NAMES,
-    DetectorConfig,
-    Exploration,
-    ExplorationConfig,
-    LearnedLimits,
-    LimitsError,
-    PoseSequence,
-    StopDetector,
-    StopEvidence,
-    random_poses,
     read_limit_points,
-    read_limits,
     robot_limit_points,
-    segment_durations,
     write_limit_points,
-    write_limits,
 )
+from bhr_learning.stage2.limits import LearnedLimits, LimitsError, read_limits, write_limits
+from bhr_learning.stage2.poses import INTERPOLATIONS, PoseSequence, random_poses, segment_durations
+from bhr_learning.stage2.stops import DetectorConfig, StopDetector, StopEvidence
 
 NAMES = ["a", "b", "c"]
 LOWER = np.array([-1.0, -1.5, -0.5])

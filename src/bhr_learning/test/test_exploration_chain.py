@@ -23,7 +23,8 @@ from bhr_driver.driver_node import ChainSettings, ServoChain
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import ManualClock, SimChain, load_sim_config
 from bhr_driver.transport import SerialTransport
-from bhr_learning.exploration import Exploration, ExplorationConfig, LearnedLimits
+from bhr_learning.stage2.exploration import Exploration, ExplorationConfig
+from bhr_learning.stage2.limits import LearnedLimits
 
 ROBOT = RobotDescription.load()
 NAMES = ROBOT.joint_names

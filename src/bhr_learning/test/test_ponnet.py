@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from bhr_learning.ponnet import (
+from bhr_learning.stage2.ponnet import (
     ACTIVATIONS,
     FEATURES,
     Ponnet,

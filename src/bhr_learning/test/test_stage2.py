@@ -17,14 +17,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_learning.bags import BagWriter, topic_spec
-from bhr_learning.exploration import (
-    LIMIT_POINT_NAMES,
-    LearnedLimits,
-    StopEvidence,
-    read_limit_points,
-    write_limits,
-)
 from bhr_learning.stage2 import Stage2Error, error_stats, learn_stage2, read_validation, reprojection_errors
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, read_limit_points
+from bhr_learning.stage2.limits import LearnedLimits, write_limits
+from bhr_learning.stage2.stops import StopEvidence
 from bhr_perception.scene import SitGeometry, sit_camera
 
 TS = get_typestore(Stores.ROS2_JAZZY)

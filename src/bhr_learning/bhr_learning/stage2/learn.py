@@ -1,43 +1,41 @@
 """Stage 2 learning from a bag, ROS-free: PONNET both ways, its figures and the robot's 8 limit points.
 
-``learner stage2 --bag BAG --out DIR`` (and the learner node's service) call :func:`learn_stage2`. It reads
-the exploration bag (joint_states + markers, as the recorder wrote them during an ``explorer`` run) through
-:func:`bhr_learning.datasets.exploration_dataset`, fits PONNET forward (joints -> marker features) and
-inverse (features -> joints) with :func:`bhr_learning.ponnet.fit_both`, and writes into the run folder:
+:func:`learn_stage2` (``learner stage2 --bag BAG --out DIR`` and the learner node's service) reads the
+exploration bag through :func:`bhr_learning.datasets.exploration_dataset`, fits PONNET forward and inverse
+(:func:`bhr_learning.stage2.ponnet.fit_both`) and writes into the run folder the models and their sidecars,
+``ponnet_validation.csv`` (the held-out rows), ``exploration_samples.csv`` (every row learned from), the
+figures, ``limit_points.yaml`` and ``stage2_summary.json`` (:class:`Stage2Summary`, its typed reader/writer).
+:func:`reprojection_errors` and :func:`error_stats` score an inverse through the world.
 
-- ``ponnet_forward.safetensors`` + ``.json``, ``ponnet_inverse.safetensors`` + ``.json`` (weights, sidecars);
-- ``ponnet_validation.csv``: the held-out rows (the split both directions used) with joints and features,
-  for checks such as the through-the-world test of the inverse;
-- ``exploration_samples.csv``: every row PONNET learned from (training and held-out), same columns: where the
-  robot has seen both hands (stage 3 keeps its arms near such poses);
-- ``ponnet_learning_curves.png``, ``ponnet_forward_predictions.png`` (held-out rows), ``ponnet_workspace.png``;
-- ``limit_points.yaml``: the robot's 8 limit points for stage 3 (:func:`bhr_learning.exploration.robot_limit_points`);
-- ``stage2_summary.json``: what :func:`learn_stage2` returns.
-
-:func:`reprojection_errors` and :func:`error_stats` score an inverse through the world: the marker positions
-the robot reached with the inverse's joints against the ones asked for.
+Design: docs/design.md, "Stage 2: exploration, learned limits, PONNET".
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bhr_learning.datasets import Alignment, exploration_dataset
-from bhr_learning.exploration import (
-    LIMIT_POINT_NAMES,
-    LearnedLimits,
-    read_limits,
-    robot_limit_points,
-    write_limit_points,
-)
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, robot_limit_points, write_limit_points
+from bhr_learning.stage2.limits import LearnedLimits, read_limits
 
-__all__ = ["MIN_SAMPLES", "Stage2Error", "error_stats", "learn_stage2", "read_validation", "reprojection_errors"]
+__all__ = [
+    "MIN_SAMPLES",
+    "SUMMARY_VERSION",
+    "Stage2Error",
+    "Stage2Summary",
+    "error_stats",
+    "learn_stage2",
+    "read_stage2_summary",
+    "read_validation",
+    "reprojection_errors",
+]
 
 #: Joint states sampled at each camera frame: the nearest within 50 ms (the driver publishes at 50 Hz).
 DEFAULT_ALIGNMENT = Alignment("nearest", 0.05)
@@ -46,8 +44,118 @@ DEFAULT_ALIGNMENT = Alignment("nearest", 0.05)
 MIN_SAMPLES = 20
 
 
+#: Version of the ``stage2_summary.json`` layout (its ``version`` field).
+SUMMARY_VERSION = 1
+
+
 class Stage2Error(RuntimeError):
-    """The bag cannot teach stage 2 (too few frames with both markers, ...); the message says why."""
+    """The bag cannot teach stage 2 (too few frames with both markers, ...), or a stage-2 file is malformed."""
+
+
+@dataclass(frozen=True)
+class Stage2Summary:
+    """What ``stage2_summary.json`` holds: what :func:`learn_stage2` learned and wrote.
+
+    Attributes
+    ----------
+    bag, out_dir : str
+    joint_names, features : list of str
+        PONNET's joint columns and marker features.
+    samples : dict
+        ``frames``, ``kept``, ``train``, ``validation`` and ``dropped`` (reason -> frames).
+    config : dict
+        ``hidden``, ``epochs``, ``seed``, ``val_fraction``, ``inverse``.
+    validation : dict
+        ``forward_rmse_px`` (per feature), ``inverse_rmse_rad`` (per joint), ``cycle_error_px``
+        (:func:`error_stats`), on the held-out rows.
+    training : dict
+        Per direction (``forward``, ``inverse``) :meth:`~bhr_learning.stage2.ponnet.TrainHistory.summary`.
+    limit_points : dict
+        Name -> ``{"x", "y", "s"}`` in :data:`~bhr_learning.stage2.limit_points.LIMIT_POINT_NAMES` order.
+    limits : dict or None
+        Per joint ``min_deg``, ``max_deg``, ``min_source``, ``max_source`` (None without a ``limits.yaml``).
+    limits_file : str or None
+    files : dict
+        Every file written, by role.
+    version : int
+    """
+
+    bag: str
+    out_dir: str
+    joint_names: list[str]
+    features: list[str]
+    samples: dict[str, Any]
+    config: dict[str, Any]
+    validation: dict[str, Any]
+    training: dict[str, Any]
+    limit_points: dict[str, dict[str, float]]
+    limits: dict[str, dict[str, Any]] | None
+    limits_file: str | None
+    files: dict[str, Any]
+    version: int = SUMMARY_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object, ``version`` first."""
+        body = asdict(self)
+        return {"version": body.pop("version"), **body}
+
+    def write(self, path: str | Path) -> Path:
+        """Write ``stage2_summary.json`` (indented JSON); returns the path."""
+        path = Path(path)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "<dict>") -> Stage2Summary:
+        """Parse what :meth:`to_dict` gives; a file without ``version`` is version 1.
+
+        Raises
+        ------
+        Stage2Error
+            Not a mapping, another version, or a key missing or of the wrong kind (named).
+        """
+        if not isinstance(data, Mapping):
+            raise Stage2Error(f"{source}: expected a JSON object, got {type(data).__name__}")
+        version = data.get("version", SUMMARY_VERSION)
+        if version != SUMMARY_VERSION:
+            raise Stage2Error(f"{source}: version {version!r} is not supported (this reader reads {SUMMARY_VERSION})")
+        kinds = {
+            "bag": str,
+            "out_dir": str,
+            "joint_names": list,
+            "features": list,
+            "samples": dict,
+            "config": dict,
+            "validation": dict,
+            "training": dict,
+            "limit_points": dict,
+            "limits": (dict, type(None)),
+            "limits_file": (str, type(None)),
+            "files": dict,
+        }
+        for key, kind in kinds.items():
+            if key not in data:
+                raise Stage2Error(f"{source}: missing key {key!r}")
+            if not isinstance(data[key], kind):
+                raise Stage2Error(f"{source}: {key} has the wrong kind ({type(data[key]).__name__})")
+        return cls(**{key: data[key] for key in kinds}, version=SUMMARY_VERSION)
+
+    @classmethod
+    def read(cls, path: str | Path) -> Stage2Summary:
+        """Read ``stage2_summary.json`` (see :meth:`from_dict`); a missing or non-JSON file is a Stage2Error."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise Stage2Error(f"{path}: cannot read the stage 2 summary ({exc.strerror})") from None
+        except json.JSONDecodeError as exc:
+            raise Stage2Error(f"{path}: not valid JSON ({exc})") from None
+        return cls.from_dict(data, str(path))
+
+
+def read_stage2_summary(path: str | Path) -> Stage2Summary:
+    """Read a run folder's ``stage2_summary.json``: :meth:`Stage2Summary.read`."""
+    return Stage2Summary.read(path)
 
 
 def reprojection_errors(targets: np.ndarray, observed: np.ndarray) -> np.ndarray:
@@ -144,7 +252,7 @@ def learn_stage2(
     seed, epochs, hidden : int
         PONNET training: seed (split, weights, shuffles), maximum epochs, hidden units (the study: 100, 1000).
     progress : bool, callable or None
-        Passed to :meth:`bhr_learning.ponnet.Ponnet.fit` (True: tqdm bars; a callable per epoch; None: quiet).
+        Passed to :meth:`bhr_learning.stage2.ponnet.Ponnet.fit` (True: tqdm bars; a callable per epoch; None: quiet).
     limits : path, optional
         ``limits.yaml`` to include in the summary; default ``out_dir/limits.yaml`` if it exists.
     joint_names : sequence of str, optional
@@ -152,16 +260,16 @@ def learn_stage2(
     alignment : Alignment
         How joint states are sampled at the camera frames.
     inverse : str
-        How the inverse is fitted (:func:`bhr_learning.ponnet.fit_both`): ``"direct"`` (the study) or
+        How the inverse is fitted (:func:`bhr_learning.stage2.ponnet.fit_both`): ``"direct"`` (the study) or
         ``"distal"`` (through the forward model).
 
     Returns
     -------
     dict
-        ``samples`` (frames, kept, train, validation, dropped by reason), ``validation`` (forward RMSE px per
-        feature, inverse RMSE rad per joint, cycle error px median / p95 on the held-out rows), ``training``
-        (per direction), ``limit_points``, ``limits`` (or None) and ``files`` (every file written). Also written
-        to ``out_dir/stage2_summary.json``.
+        :meth:`Stage2Summary.to_dict` of what was written to ``out_dir/stage2_summary.json``: ``samples``
+        (frames, kept, train, validation, dropped by reason), ``validation`` (forward RMSE px per feature,
+        inverse RMSE rad per joint, cycle error px median / p95 on the held-out rows), ``training`` (per
+        direction), ``limit_points``, ``limits`` (or None), ``files`` (every file written) and ``version``.
 
     Raises
     ------
@@ -170,7 +278,8 @@ def learn_stage2(
     bhr_learning.datasets.DatasetError
         The bag lacks a topic or has the wrong types.
     """
-    from bhr_learning import ponnet  # torch is imported only when stage 2 really trains
+    # torch is imported only when stage 2 really trains (not by the explorer node, which shares the package)
+    from bhr_learning.stage2 import ponnet, ponnet_plots
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -214,13 +323,13 @@ def learn_stage2(
     )
     files["samples"] = str(samples_path)
     files["figures"] = [
-        str(ponnet.plot_learning_curves(histories, out / "ponnet_learning_curves.png")),
+        str(ponnet_plots.plot_learning_curves(histories, out / "ponnet_learning_curves.png")),
         str(
-            ponnet.plot_forward_predictions(
+            ponnet_plots.plot_forward_predictions(
                 forward, joints[val_rows], markers[val_rows], out / "ponnet_forward_predictions.png"
             )
         ),
-        str(ponnet.plot_workspace(markers, out / "ponnet_workspace.png", predicted=forward.predict(joints))),
+        str(ponnet_plots.plot_workspace(markers, out / "ponnet_workspace.png", predicted=forward.predict(joints))),
     ]
 
     points = robot_limit_points(markers[:, 0:3], markers[:, 3:6])
@@ -234,37 +343,37 @@ def learn_stage2(
     learned = read_limits(limits_path) if (limits is not None or limits_path.exists()) else None
 
     report = dataset.report
-    summary: dict[str, Any] = {
-        "bag": str(bag),
-        "out_dir": str(out),
-        "joint_names": names,
-        "features": list(ponnet.FEATURES),
-        "samples": {
+    summary_path = out / "stage2_summary.json"
+    files["summary"] = str(summary_path)
+    summary = Stage2Summary(
+        bag=str(bag),
+        out_dir=str(out),
+        joint_names=names,
+        features=list(ponnet.FEATURES),
+        samples={
             "frames": report.candidates,
             "kept": len(dataset),
             "train": len(train_rows),
             "validation": len(val_rows),
             "dropped": {reason: n for reason, n in sorted(report.missing.items())},
         },
-        "config": {
+        config={
             "hidden": hidden,
             "epochs": epochs,
             "seed": seed,
             "val_fraction": config.val_fraction,
             "inverse": inverse,
         },
-        "validation": {
+        validation={
             "forward_rmse_px": {n: float(v) for n, v in zip(ponnet.FEATURES, forward_rmse, strict=True)},
             "inverse_rmse_rad": {n: float(v) for n, v in zip(names, inverse_rmse, strict=True)},
             "cycle_error_px": error_stats(cycle),
         },
-        "training": {direction: h.summary() for direction, h in histories.items()},
-        "limit_points": {n: points[n] for n in LIMIT_POINT_NAMES},
-        "limits": _limits_summary(learned) if learned is not None else None,
-        "limits_file": str(limits_path) if learned is not None else None,
-        "files": files,
-    }
-    summary_path = out / "stage2_summary.json"
-    files["summary"] = str(summary_path)
-    summary_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    return summary
+        training={direction: h.summary() for direction, h in histories.items()},
+        limit_points={n: points[n] for n in LIMIT_POINT_NAMES},
+        limits=_limits_summary(learned) if learned is not None else None,
+        limits_file=str(limits_path) if learned is not None else None,
+        files=files,
+    )
+    summary.write(summary_path)
+    return summary.to_dict()

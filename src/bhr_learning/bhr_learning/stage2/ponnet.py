@@ -1,36 +1,12 @@
 """PONNET, the stage-2 network: joint angles <-> hand-marker features, ROS-free (torch, CPU).
 
-Stage 2 of the pipeline: the robot explores its arm workspace and records, per camera frame, its joint angles
-and what the camera sees of its hands, ``[x_red, y_red, s_red, x_green, y_green, s_green]`` (centroid px and
-apparent size px of the right-hand red marker and the left-hand green marker; see
-:func:`bhr_learning.datasets.exploration_dataset`). PONNET is the study's 3-layer backpropagation network
-(input, one hidden layer of 100 units, output; trained for 1000 epochs) fitted in both directions:
+The study's 3-layer backpropagation network (one hidden layer of 100 units, 1000 epochs), fitted both ways on
+``[x_red, y_red, s_red, x_green, y_green, s_green]``: forward (joints -> markers: what the camera will see)
+and inverse (markers -> joints: what stage 3 drives the arms with). One :class:`Ponnet` is one direction; it
+stores its z-score normalisation, so :meth:`Ponnet.predict` takes and returns raw units. Files:
+:mod:`bhr_learning.stage2.ponnet_files`; figures: :mod:`bhr_learning.stage2.ponnet_plots`.
 
-- forward, joints -> markers: predicts what the camera will see for a pose (checks, figures, the cycle);
-- inverse, markers -> joints: stage 3 turns each retargeted hand target into joint angles with it.
-
-One :class:`Ponnet` is one direction. :meth:`Ponnet.fit` z-scores inputs and outputs with statistics of the
-training split (stored in the model, so :meth:`Ponnet.predict` takes and returns raw units), splits train /
-validation with a seeded generator, trains with Adam on the mean squared error of the normalised outputs,
-stops early when the validation loss has not improved for ``patience`` epochs and restores the best weights.
-
-Determinism: the weight initialisation draws from torch's global generator inside ``torch.random.fork_rng``
-seeded with ``TrainConfig.seed`` (the caller's generator state is left untouched); the split and the
-mini-batch shuffles use their own ``torch.Generator``. Training runs with ``torch.set_num_threads(threads)``
-(default 1: at 2000 x 100 the network is far too small to gain from intra-op threads, a fixed count keeps the
-floating-point reduction order fixed, and the machine is shared) and ``torch.use_deterministic_algorithms``,
-both restored afterwards. The same seed on the same machine gives the same weights, bit for bit.
-
-Files (DESIGN.md section 3): :meth:`Ponnet.save` writes ``<stem>.safetensors`` (the four weight tensors, no
-pickle) and ``<stem>.json`` (architecture, column names, normalisation, training summary, library versions,
-the sha256 of the training data and of the weights file). :meth:`Ponnet.load` checks the sidecar's format,
-the weights' sha256 and the tensor shapes against the sidecar's architecture; every problem is one
-:class:`PonnetFileError` naming the file and what is wrong.
-
-Why the inverse is harder: a 3-joint arm reaches most hand positions with the elbow bent either way, so the
-markers -> joints map is two-valued over the whole joint range; a least-squares network averages the
-branches. The joint error of the inverse is therefore a poor score; :func:`cycle_error` (markers -> inverse ->
-forward -> markers) measures what stage 3 needs: whether the joints it proposes put the hands where asked.
+Design: docs/design.md, "Stage 2: exploration, learned limits, PONNET".
 """
 
 from __future__ import annotations
@@ -38,16 +14,12 @@ from __future__ import annotations
 import contextlib
 import copy
 import hashlib
-import json
 import math
 import os
-import platform
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
-from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -55,23 +27,27 @@ import numpy as np
 import torch
 from torch import nn
 
+from bhr_learning.stage2.ponnet_files import (
+    DTYPE,
+    PonnetFile,
+    PonnetFileError,
+    check_names,
+    ponnet_paths,
+    read_ponnet,
+    write_ponnet,
+)
+
 __all__ = [
     "ACTIVATIONS",
     "FEATURES",
-    "FILE_FORMAT",
-    "FILE_FORMAT_VERSION",
     "INVERSE_METHODS",
     "Ponnet",
-    "PonnetFileError",
     "TrainConfig",
     "TrainHistory",
+    "check_columns",
     "cycle_error",
     "data_sha256",
     "fit_both",
-    "plot_forward_predictions",
-    "plot_learning_curves",
-    "plot_workspace",
-    "simulated_exploration",
     "train_validation_split",
 ]
 
@@ -85,14 +61,6 @@ ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "identity": nn.Identity,
 }
 INVERSE_METHODS = ("direct", "distal")
-FILE_FORMAT = "bhr-ponnet"
-FILE_FORMAT_VERSION = 1
-_DTYPE = torch.float32
-_TENSORS = ("hidden.weight", "hidden.bias", "output.weight", "output.bias")
-
-
-class PonnetFileError(RuntimeError):
-    """A PONNET file pair cannot be loaded: missing, damaged, truncated or not matching its sidecar."""
 
 
 # --- validation helpers (used by the dataclass defaults below) ---------------------------------------
@@ -141,7 +109,17 @@ class TrainConfig:
     seed : int
         Seeds the initial weights, the split and the shuffles.
     threads : int
-        torch intra-op threads while training (see the module docstring for why 1).
+        torch intra-op threads while training. Default 1: at 2000 x 100 the network is far too small to gain
+        from intra-op threads, a fixed count keeps the floating-point reduction order fixed, and the machine
+        is shared.
+
+    Notes
+    -----
+    Determinism: the weight initialisation draws from torch's global generator inside
+    ``torch.random.fork_rng`` seeded with ``seed`` (the caller's generator state is left untouched); the split
+    and the mini-batch shuffles use their own ``torch.Generator``; training runs with ``threads`` threads and
+    ``torch.use_deterministic_algorithms``, both restored afterwards. The same seed on the same machine gives
+    the same weights, bit for bit.
     """
 
     hidden: int = 100
@@ -238,6 +216,10 @@ class TrainHistory:
 class Ponnet:
     """One direction of PONNET: a 3-layer (input, hidden, output) network with stored z-score normalisation.
 
+    :meth:`fit` z-scores inputs and outputs with statistics of the training split, splits train / validation
+    with a seeded generator, trains with Adam on the mean squared error of the normalised outputs, stops early
+    when the validation loss has not improved for ``patience`` epochs and restores the best weights.
+
     Parameters
     ----------
     input_names, output_names : sequence of str
@@ -269,8 +251,8 @@ class Ponnet:
         activation: str = "tanh",
         seed: int = 0,
     ) -> None:
-        self.input_names = _check_names("input_names", input_names)
-        self.output_names = _check_names("output_names", output_names)
+        self.input_names = check_names("input_names", input_names)
+        self.output_names = check_names("output_names", output_names)
         if not (_is_int(hidden) and hidden >= 1):
             raise ValueError(f"hidden must be an integer >= 1, got {hidden!r}")
         self.hidden = int(hidden)
@@ -389,8 +371,8 @@ class Ponnet:
         joint_weight: float = 0.0,
     ) -> tuple[Ponnet, TrainHistory]:
         model = cls(input_names, output_names, config.hidden, config.activation, config.seed)
-        x = model._check_array("X", inputs, model.input_names)
-        y = model._check_array("Y", targets, model.output_names)
+        x = check_columns("X", inputs, model.input_names)
+        y = check_columns("Y", targets, model.output_names)
         if len(x) != len(y):
             raise ValueError(f"X has {len(x)} rows but Y has {len(y)}")
         train_idx, val_idx = train_validation_split(len(x), config.val_fraction, config.seed)
@@ -412,8 +394,8 @@ class Ponnet:
             teacher = copy.deepcopy(through.network).eval().requires_grad_(False)
         model.data_sha256 = data_sha256(x, y)
         model.config = config
-        zx = torch.from_numpy(model._normalise_inputs(x)).to(_DTYPE)
-        zy = torch.from_numpy((y - model.output_mean) / model.output_std).to(_DTYPE)
+        zx = torch.from_numpy(model._normalise_inputs(x)).to(DTYPE)
+        zy = torch.from_numpy((y - model.output_mean) / model.output_std).to(DTYPE)
         t_train, t_val = torch.from_numpy(train_idx), torch.from_numpy(val_idx)
         with _training_context(config.threads):
             history = model._train(
@@ -527,8 +509,8 @@ class Ponnet:
             Wrong width, or a NaN / infinite input (naming the column and the first bad row).
         """
         single = np.ndim(X) == 1
-        x = self._check_array("X", np.atleast_2d(X) if single else X, self.input_names)
-        z = torch.from_numpy(self._normalise_inputs(x)).to(_DTYPE)
+        x = check_columns("X", np.atleast_2d(X) if single else X, self.input_names)
+        z = torch.from_numpy(self._normalise_inputs(x)).to(DTYPE)
         with torch.inference_mode():
             out = self.network(z).numpy().astype(np.float64)
         out = out * self.output_std + self.output_mean
@@ -537,67 +519,28 @@ class Ponnet:
     def _normalise_inputs(self, x: np.ndarray) -> np.ndarray:
         return (x - self.input_mean) / self.input_std
 
-    def _check_array(self, what: str, values: Any, names: tuple[str, ...]) -> np.ndarray:
-        x = np.asarray(values, dtype=np.float64)
-        if x.ndim != 2 or x.shape[1] != len(names):
-            raise ValueError(f"{what} must have shape (N, {len(names)}) for columns {list(names)}, got {x.shape}")
-        bad = ~np.isfinite(x)
-        if bad.any():
-            column = int(np.argmax(bad.any(axis=0)))
-            row = int(np.argmax(bad[:, column]))
-            raise ValueError(
-                f"{what} column {names[column]!r} has a non-finite value ({x[row, column]}) at row {row}"
-                f" ({int(bad.sum())} non-finite values in all)"
-            )
-        return x
-
     # -- files ------------------------------------------------------------------------------------------
     def save(self, path_stem: str | os.PathLike[str]) -> tuple[Path, Path]:
-        """Write ``<stem>.safetensors`` (weights) and ``<stem>.json`` (sidecar); parent folders are created.
-
-        Each file is written to a temporary name and renamed, so a crash never leaves half a file under
-        the real name. Returns ``(weights_path, sidecar_path)``.
-        """
-        from safetensors.torch import save as safetensors_bytes
-
-        weights_path, sidecar_path = _paths(path_stem)
-        weights_path.parent.mkdir(parents=True, exist_ok=True)
-        state = {k: v.detach().contiguous() for k, v in self.network.state_dict().items()}
-        # One metadata key only: safetensors writes its metadata map in hash order, and a single key keeps the
-        # bytes (and so the sha256) of the same weights the same from one save to the next.
-        payload = safetensors_bytes(state, metadata={"format": f"{FILE_FORMAT}/{FILE_FORMAT_VERSION}"})
-        sidecar = {
-            "format": FILE_FORMAT,
-            "format_version": FILE_FORMAT_VERSION,
-            "weights_file": weights_path.name,
-            "weights_sha256": hashlib.sha256(payload).hexdigest(),
-            "architecture": {
-                "layers": [len(self.input_names), self.hidden, len(self.output_names)],
-                "activation": self.activation,
-                "dtype": str(_DTYPE).removeprefix("torch."),
-                "tensors": {k: list(v.shape) for k, v in state.items()},
-            },
-            "input_names": list(self.input_names),
-            "output_names": list(self.output_names),
-            "normalisation": {
-                "rule": "z = (value - mean) / std, for inputs and outputs",
-                "input_mean": self.input_mean.tolist(),
-                "input_std": self.input_std.tolist(),
-                "output_mean": self.output_mean.tolist(),
-                "output_std": self.output_std.tolist(),
-            },
-            "training": {
-                "config": asdict(self.config) if self.config is not None else None,
-                "method": self.method,
-                "history": self.training_summary or None,
-                "data_sha256": self.data_sha256,
-            },
-            "versions": _versions(),
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        """Write ``<stem>.safetensors`` (weights) and ``<stem>.json`` (sidecar) by
+        :func:`~bhr_learning.stage2.ponnet_files.write_ponnet`; returns ``(weights_path, sidecar_path)``."""
+        training = {
+            "config": asdict(self.config) if self.config is not None else None,
+            "method": self.method,
+            "history": self.training_summary or None,
+            "data_sha256": self.data_sha256,
         }
-        _write_atomic(weights_path, payload)
-        _write_atomic(sidecar_path, (json.dumps(sidecar, indent=2) + "\n").encode())
-        return weights_path, sidecar_path
+        normalisation = {
+            "input_mean": self.input_mean,
+            "input_std": self.input_std,
+            "output_mean": self.output_mean,
+            "output_std": self.output_std,
+        }
+        layers = (len(self.input_names), self.hidden, len(self.output_names))
+        state = dict(self.network.state_dict())
+        return write_ponnet(
+            path_stem,
+            PonnetFile(self.input_names, self.output_names, layers, self.activation, normalisation, state, training),
+        )
 
     @classmethod
     def load(cls, path_stem: str | os.PathLike[str]) -> Ponnet:
@@ -606,78 +549,22 @@ class Ponnet:
         Raises
         ------
         PonnetFileError
-            A file is missing or unreadable, the sidecar is not a PONNET sidecar or lacks a field, the
-            weights' sha256 differs from the sidecar's (damaged, truncated or replaced), or the tensors do not
-            match the sidecar's architecture. The message names the file.
+            As :func:`~bhr_learning.stage2.ponnet_files.read_ponnet`, or the sidecar names an unknown
+            activation. The message names the file.
         """
-        from safetensors.torch import load as safetensors_load
-
-        weights_path, sidecar_path = _paths(path_stem)
-        sidecar = _read_sidecar(sidecar_path)
+        stored = read_ponnet(path_stem)
         try:
-            names_in = _check_names("input_names", sidecar["input_names"])
-            names_out = _check_names("output_names", sidecar["output_names"])
-            arch = sidecar["architecture"]
-            layers = [int(v) for v in arch["layers"]]
-            activation = _check_activation(arch["activation"])
-            if len(layers) != 3 or layers[0] != len(names_in) or layers[2] != len(names_out) or layers[1] < 1:
-                raise ValueError(
-                    f"architecture layers {layers} do not fit {len(names_in)} inputs and {len(names_out)} outputs"
-                )
-            if arch.get("dtype") != str(_DTYPE).removeprefix("torch."):
-                raise ValueError(f"architecture dtype {arch.get('dtype')!r} is not supported (expected float32)")
-            norm = sidecar["normalisation"]
-            stats = {}
-            sizes = {"input_mean": layers[0], "input_std": layers[0], "output_mean": layers[2], "output_std": layers[2]}
-            for key, size in sizes.items():
-                values = np.asarray(norm[key], dtype=np.float64)
-                if values.shape != (size,) or not np.isfinite(values).all():
-                    raise ValueError(f"normalisation {key} must be {size} finite numbers, got {norm[key]!r}")
-                if key.endswith("std") and (values <= 0).any():
-                    raise ValueError(f"normalisation {key} must be > 0, got {norm[key]!r}")
-                stats[key] = values
-            expected_sha = str(sidecar["weights_sha256"])
-        except (KeyError, TypeError, ValueError) as exc:
-            detail = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
-            raise PonnetFileError(f"{sidecar_path}: not a valid PONNET sidecar: {detail}") from exc
-
-        try:
-            payload = weights_path.read_bytes()
-        except FileNotFoundError:
-            raise PonnetFileError(
-                f"{weights_path}: PONNET weights file is missing (its sidecar {sidecar_path.name} exists)"
-            ) from None
-        except OSError as exc:
-            raise PonnetFileError(f"{weights_path}: cannot read PONNET weights: {exc}") from exc
-        actual_sha = hashlib.sha256(payload).hexdigest()
-        if actual_sha != expected_sha:
-            raise PonnetFileError(
-                f"{weights_path}: sha256 {actual_sha[:16]}... does not match {expected_sha[:16]}... in "
-                f"{sidecar_path.name}: the weights file is damaged, truncated or not the one the sidecar describes"
-            )
-        try:
-            state = safetensors_load(payload)
-        except Exception as exc:  # safetensors raises its own SafetensorError and others for bad headers
-            raise PonnetFileError(f"{weights_path}: not a readable safetensors file: {exc}") from exc
-
-        model = cls(names_in, names_out, layers[1], activation)
-        expected_shapes = {k: tuple(v.shape) for k, v in model.network.state_dict().items()}
-        if set(state) != set(expected_shapes):
-            raise PonnetFileError(
-                f"{weights_path}: architecture mismatch: tensors {sorted(state)} but {sidecar_path.name} describes "
-                f"{sorted(expected_shapes)}"
-            )
-        for key, shape in expected_shapes.items():
-            if tuple(state[key].shape) != shape or state[key].dtype != _DTYPE:
-                raise PonnetFileError(
-                    f"{weights_path}: architecture mismatch: {key} is {tuple(state[key].shape)} {state[key].dtype}, "
-                    f"but {sidecar_path.name} describes layers {layers} -> {shape} {_DTYPE}"
-                )
-        model.network.load_state_dict(state)
+            activation = _check_activation(stored.activation)
+        except ValueError as exc:
+            sidecar = ponnet_paths(path_stem)[1]
+            raise PonnetFileError(f"{sidecar}: not a valid PONNET sidecar: {exc}") from exc
+        model = cls(stored.input_names, stored.output_names, stored.layers[1], activation)
+        model.network.load_state_dict(stored.state)
         model.network.eval()
-        model.input_mean, model.input_std = stats["input_mean"], stats["input_std"]
-        model.output_mean, model.output_std = stats["output_mean"], stats["output_std"]
-        training = sidecar.get("training") or {}
+        norm = stored.normalisation
+        model.input_mean, model.input_std = norm["input_mean"], norm["input_std"]
+        model.output_mean, model.output_std = norm["output_mean"], norm["output_std"]
+        training = stored.training
         model.training_summary = training.get("history") or {}
         model.data_sha256 = training.get("data_sha256")
         model.method = training.get("method") or {"name": "unknown"}
@@ -686,6 +573,28 @@ class Ponnet:
             with contextlib.suppress(TypeError, ValueError):  # an older or hand-edited config is informative only
                 model.config = TrainConfig(**config)
         return model
+
+
+def check_columns(what: str, values: Any, names: Sequence[str]) -> np.ndarray:
+    """``values`` as a float64 (N, len(names)) array of finite numbers.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape (naming the columns), or a NaN / infinite value (naming the column and the first bad row).
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != len(names):
+        raise ValueError(f"{what} must have shape (N, {len(names)}) for columns {list(names)}, got {x.shape}")
+    bad = ~np.isfinite(x)
+    if bad.any():
+        column = int(np.argmax(bad.any(axis=0)))
+        row = int(np.argmax(bad[:, column]))
+        raise ValueError(
+            f"{what} column {names[column]!r} has a non-finite value ({x[row, column]}) at row {row}"
+            f" ({int(bad.sum())} non-finite values in all)"
+        )
+    return x
 
 
 # --- both directions ------------------------------------------------------------------------------------
@@ -736,6 +645,10 @@ def fit_both(
 def cycle_error(forward: Ponnet, inverse: Ponnet, markers: np.ndarray) -> np.ndarray:
     """Per-sample pixel error of markers -> inverse -> forward -> markers.
 
+    Why this and not the inverse's joint error: a 3-joint arm reaches most hand positions with the elbow bent
+    either way, so the markers -> joints map is two-valued and a least-squares network averages the branches.
+    The cycle measures what stage 3 needs: whether the joints proposed put the hands where asked.
+
     Parameters
     ----------
     forward, inverse : Ponnet
@@ -753,7 +666,7 @@ def cycle_error(forward: Ponnet, inverse: Ponnet, markers: np.ndarray) -> np.nda
         raise ValueError(
             f"forward {forward!r} and inverse {inverse!r} are not two directions of one map (column names differ)"
         )
-    markers = inverse._check_array("markers", markers, inverse.input_names)
+    markers = check_columns("markers", markers, inverse.input_names)
     return np.linalg.norm(forward.predict(inverse.predict(markers)) - markers, axis=1)
 
 
@@ -783,184 +696,12 @@ def data_sha256(inputs: np.ndarray, targets: np.ndarray) -> str:
     return digest.hexdigest()
 
 
-def simulated_exploration(
-    count: int,
-    seed: int = 0,
-    robot: Any = None,
-    min_visible: float = 0.0,
-    max_draws: int | None = None,
-) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Stage-2-like data from the simulated head camera's ground truth (tests and benchmarks).
-
-    Random joint poses, uniform within the robot description's joint limits, are rendered by
-    :class:`bhr_perception.render.SitRenderer`; each pose whose two markers are both in view (and at least
-    ``min_visible`` of each disc visible) gives one row. The real pipeline trains on
-    :func:`bhr_learning.datasets.exploration_dataset` instead.
-
-    Parameters
-    ----------
-    count : int
-        Rows wanted.
-    seed : int
-        Seeds the poses.
-    robot : bhr_driver.robot_model.RobotDescription, optional
-        Default: ``config/robot.yaml``.
-    min_visible : float
-        Minimum visible fraction of each marker, 0..1 (0 = any pixel visible).
-    max_draws : int, optional
-        Give up after this many poses (default ``10 * count + 100``).
-
-    Returns
-    -------
-    (joints (count, 6) rad, markers (count, 6) px in :data:`FEATURES` order, joint names)
-
-    Raises
-    ------
-    RuntimeError
-        When ``max_draws`` poses do not give ``count`` rows.
-    """
-    from bhr_perception.render import SitRenderer  # only this helper needs perception
-
-    renderer = SitRenderer(robot=robot, seed=seed)
-    robot = renderer.robot
-    names = robot.joint_names
-    low = np.array([j.min for j in robot.joints])
-    high = np.array([j.max for j in robot.joints])
-    rng = np.random.default_rng(seed)
-    limit = max_draws if max_draws is not None else 10 * count + 100
-    joints, markers = [], []
-    draws = 0
-    while len(joints) < count:
-        if draws >= limit:
-            raise RuntimeError(f"only {len(joints)} of {count} poses had both markers in view after {draws} draws")
-        q = rng.uniform(low, high)
-        draws += 1
-        truth = renderer.render(dict(zip(names, q.tolist(), strict=True))).markers
-        red, green = truth.get("red"), truth.get("green")
-        if red is None or green is None or min(red.visible, green.visible) < max(min_visible, 1e-12):
-            continue
-        joints.append(q)
-        markers.append([red.x, red.y, red.size, green.x, green.y, green.size])
-    return np.array(joints), np.array(markers), names
-
-
-# --- figures ---------------------------------------------------------------------------------------------
-def plot_learning_curves(histories: TrainHistory | Mapping[str, TrainHistory], path: str | os.PathLike[str]) -> Path:
-    """Training and validation loss per epoch (log scale), one panel per direction; the kept epoch marked."""
-    if isinstance(histories, TrainHistory):
-        histories = {"PONNET": histories}
-    fig = _figure(figsize=(5.0 * len(histories), 3.8))
-    for i, (name, history) in enumerate(histories.items()):
-        ax = fig.add_subplot(1, len(histories), i + 1)
-        epochs = np.arange(1, history.epochs_run + 1)
-        ax.semilogy(epochs, history.train_loss, label="training", color="tab:blue")
-        if history.val_loss:
-            ax.semilogy(epochs, history.val_loss, label="validation", color="tab:orange")
-        ax.axvline(history.best_epoch + 1, color="grey", ls="--", lw=1, label=f"kept: epoch {history.best_epoch + 1}")
-        stop = ", stopped early" if history.stopped_early else ""
-        ax.set_title(f"{name} ({history.seconds:.1f} s{stop})")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("MSE of z-scored outputs")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
-    return _save(fig, path)
-
-
-def plot_forward_predictions(
-    forward: Ponnet, joints: np.ndarray, markers: np.ndarray, path: str | os.PathLike[str]
-) -> Path:
-    """Forward-model prediction against observed value, one panel per marker feature, with the RMSE."""
-    predicted = forward.predict(joints)
-    observed = forward._check_array("markers", markers, forward.output_names)
-    n = len(forward.output_names)
-    cols = 3 if n % 3 == 0 else n
-    rows = math.ceil(n / cols)
-    fig = _figure(figsize=(4.0 * cols, 3.6 * rows))
-    for i, name in enumerate(forward.output_names):
-        ax = fig.add_subplot(rows, cols, i + 1)
-        colour = "tab:red" if "red" in name else "tab:green" if "green" in name else "tab:blue"
-        ax.scatter(observed[:, i], predicted[:, i], s=4, alpha=0.5, color=colour)
-        lo, hi = float(observed[:, i].min()), float(observed[:, i].max())
-        ax.plot([lo, hi], [lo, hi], color="black", lw=1)
-        rmse = float(np.sqrt(np.mean((predicted[:, i] - observed[:, i]) ** 2)))
-        ax.set_title(f"{name}: RMSE {rmse:.2f}")
-        ax.set_xlabel("observed")
-        ax.set_ylabel("forward model")
-        ax.grid(True, alpha=0.3)
-    fig.suptitle(f"PONNET forward predictions vs observed markers ({len(observed)} samples)")
-    return _save(fig, path)
-
-
-def plot_workspace(
-    markers: np.ndarray,
-    path: str | os.PathLike[str],
-    *,
-    predicted: np.ndarray | None = None,
-    image_size: tuple[int, int] = (640, 480),
-) -> Path:
-    """The hands' workspace in the image: each hand's marker positions, dot area growing with marker size.
-
-    Parameters
-    ----------
-    markers : numpy.ndarray
-        (N, 6) observed marker features in :data:`FEATURES` order (or the forward model's predictions).
-    path : path
-        PNG to write.
-    predicted : numpy.ndarray, optional
-        (M, 6) the forward model's predictions (e.g. for joint poses sampled within the limits): drawn in a
-        second panel, the learned workspace.
-    image_size : (int, int)
-        Width and height of the camera image, px.
-
-    Each panel marks every hand's extreme points (leftmost, rightmost, highest and lowest marker), the 8
-    limit points stage 3 maps the human's onto.
-    """
-    panels = [("observed", np.asarray(markers, dtype=float))]
-    if predicted is not None:
-        panels.append(("learned workspace (forward model)", np.asarray(predicted, dtype=float)))
-    for title, data in panels:
-        if data.ndim != 2 or data.shape[1] != len(FEATURES):
-            raise ValueError(f"{title} markers must have shape (N, 6) for columns {list(FEATURES)}, got {data.shape}")
-    width, height = image_size
-    fig = _figure(figsize=(6.0 * len(panels), 4.9))
-    for i, (title, data) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), i + 1)
-        for offset, colour, hand in ((0, "tab:red", "right hand (red)"), (3, "tab:green", "left hand (green)")):
-            x, y, s = data[:, offset], data[:, offset + 1], data[:, offset + 2]
-            ax.scatter(x, y, s=np.clip(s, 1, None) ** 2 / 40.0, color=colour, alpha=0.25, lw=0, label=hand)
-            extremes = [int(np.argmin(x)), int(np.argmax(x)), int(np.argmin(y)), int(np.argmax(y))]
-            ax.scatter(x[extremes], y[extremes], marker="x", s=60, color="black")
-        ax.add_patch(_rectangle(width, height))
-        # The image frame, widened to show predictions that fall outside it (a forward model extrapolating).
-        xs, ys = data[:, [0, 3]], data[:, [1, 4]]
-        pad = 0.05 * width
-        ax.set_xlim(min(0.0, float(xs.min())) - pad, max(float(width), float(xs.max())) + pad)
-        ax.set_ylim(max(float(height), float(ys.max())) + pad, min(0.0, float(ys.min())) - pad)  # rows grow down
-        ax.set_aspect("equal")
-        ax.set_title(f"{title}\n{len(data)} samples, x = limit points", fontsize="medium")
-        ax.set_xlabel("x [px]")
-        ax.set_ylabel("y [px]")
-        ax.legend(loc="lower right", fontsize="small")
-    return _save(fig, path)
-
-
 # --- helpers ---------------------------------------------------------------------------------------------
-def _check_names(what: str, names: Any) -> tuple[str, ...]:
-    if isinstance(names, str) or not isinstance(names, Sequence):
-        raise ValueError(f"{what} must be a sequence of column names, got {names!r}")
-    out = tuple(names)
-    if not out or not all(isinstance(n, str) and n for n in out):
-        raise ValueError(f"{what} must be non-empty strings, got {list(out)!r}")
-    if len(set(out)) != len(out):
-        raise ValueError(f"{what} has duplicates: {list(out)!r}")
-    return out
-
-
 def _build_network(n_in: int, hidden: int, n_out: int, activation: str) -> nn.Sequential:
     layers = OrderedDict(
         hidden=nn.Linear(n_in, hidden), activation=ACTIVATIONS[activation](), output=nn.Linear(hidden, n_out)
     )
-    return nn.Sequential(layers).to(_DTYPE).eval()
+    return nn.Sequential(layers).to(DTYPE).eval()
 
 
 def _z_stats(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -992,77 +733,3 @@ def _progress_bar(progress: Any, total: int, desc: str):
     if progress is False or progress is None or callable(progress):
         return None
     raise ValueError(f"progress must be True, False or a callable, got {progress!r}")
-
-
-def _paths(path_stem: str | os.PathLike[str]) -> tuple[Path, Path]:
-    stem = Path(path_stem)
-    if stem.suffix in (".json", ".safetensors"):
-        stem = stem.with_suffix("")
-    return stem.with_name(stem.name + ".safetensors"), stem.with_name(stem.name + ".json")
-
-
-def _read_sidecar(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise PonnetFileError(f"{path}: PONNET sidecar is missing (expected next to the .safetensors file)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PonnetFileError(f"{path}: cannot read PONNET sidecar: {exc}") from exc
-    try:
-        sidecar = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PonnetFileError(f"{path}: PONNET sidecar is not valid JSON (damaged or truncated?): {exc}") from exc
-    if not isinstance(sidecar, dict) or sidecar.get("format") != FILE_FORMAT:
-        found = sidecar.get("format") if isinstance(sidecar, dict) else type(sidecar).__name__
-        raise PonnetFileError(f"{path}: not a PONNET sidecar (format {found!r}, expected {FILE_FORMAT!r})")
-    if sidecar.get("format_version") != FILE_FORMAT_VERSION:
-        raise PonnetFileError(
-            f"{path}: PONNET sidecar format_version {sidecar.get('format_version')!r} is not supported "
-            f"(this version reads {FILE_FORMAT_VERSION})"
-        )
-    return sidecar
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        temporary.write_bytes(data)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
-def _versions() -> dict[str, str]:
-    import safetensors
-
-    try:
-        bhr = metadata.version("bhr_learning")
-    except metadata.PackageNotFoundError:
-        bhr = "not installed"
-    return {
-        "bhr_learning": bhr,
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "safetensors": safetensors.__version__,
-        "python": platform.python_version(),
-    }
-
-
-def _figure(figsize: tuple[float, float]):
-    # A bare Figure (no pyplot): no global figure state and no GUI backend, PNGs are rendered by Agg.
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=figsize, layout="constrained")
-
-
-def _rectangle(width: int, height: int):
-    from matplotlib.patches import Rectangle
-
-    return Rectangle((0, 0), width, height, fill=False, color="black", lw=1)
-
-
-def _save(fig, path: str | os.PathLike[str]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path

@@ -10,19 +10,10 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from bhr_learning.ponnet import (
-    FEATURES,
-    Ponnet,
-    TrainConfig,
-    cycle_error,
-    fit_both,
-    plot_forward_predictions,
-    plot_learning_curves,
-    plot_workspace,
-    simulated_exploration,
-    train_validation_split,
-)
+from bhr_learning.stage2.ponnet import FEATURES, Ponnet, TrainConfig, cycle_error, fit_both, train_validation_split
+from bhr_learning.stage2.ponnet_plots import plot_forward_predictions, plot_learning_curves, plot_workspace
 from bhr_perception.render import SitRenderer
+from bhr_ws.sim_world import simulated_exploration
 
 CONFIG = TrainConfig(epochs=500)  # the study's 1000 would double the time for little gain at 600 samples
 
