@@ -8,12 +8,16 @@ back-off and re-planning of a run fed a joint that sticks, and files written and
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
+import yaml
 
+from bhr_driver.robot_model import find_config
 from bhr_learning.stage2.exploration import Exploration, ExplorationConfig
+from bhr_learning.stage2.explorer_params import ExplorerParams
 from bhr_learning.stage2.limit_points import (
     LIMIT_POINT_NAMES,
     read_limit_points,
@@ -257,6 +261,42 @@ def test_limits_yaml_round_trip(tmp_path):
     assert c.min_evidence == StopEvidence(-0.3, -0.97, 12.5, 0.09)
     assert c.explore_min == pytest.approx(-0.23)
     assert back.to_dict() == limits.to_dict()
+
+
+def test_limits_and_limit_points_files_carry_their_version(tmp_path):
+    path = write_limits(software_limits(), tmp_path / "limits.yaml")
+    assert yaml.safe_load(path.read_text())["limits"]["version"] == 1
+    path.write_text(path.read_text().replace("version: 1", "version: 2"))
+    with pytest.raises(LimitsError, match=r"limits\.version 2 is not supported"):
+        read_limits(path)
+    points = {n: {"x": float(k), "y": 2.0 * k, "s": 10.0} for k, n in enumerate(LIMIT_POINT_NAMES)}
+    path = write_limit_points(points, tmp_path / "limit_points.yaml")
+    assert yaml.safe_load(path.read_text())["limit_points"]["version"] == 1
+    path.write_text(path.read_text().replace("version: 1", "version: 7"))
+    with pytest.raises(LimitsError, match=r"limit_points\.version 7 is not supported"):
+        read_limit_points(path)
+
+
+def test_a_later_run_adopts_the_earlier_stops(tmp_path):
+    earlier = software_limits()
+    earlier.record_stop("b", "max", StopEvidence(1.0, 0.9, 3.0, 0.1))
+    limits = software_limits()
+    limits.adopt(read_limits(write_limits(earlier, tmp_path / "limits.yaml")), "earlier.yaml")
+    assert limits.joint("b").max == 1.0 and limits.joint("b").source("max") == "stop"
+    assert "b [-85.9 software, 57.3 stop]" in limits.describe()
+    fewer = LearnedLimits.from_software(["a"], [-1.0], [1.0])
+    with pytest.raises(LimitsError, match=r"earlier.yaml has no limits for \['b', 'c'\]"):
+        LearnedLimits.from_software(NAMES, LOWER, UPPER).adopt(fewer, "earlier.yaml")
+
+
+def test_explorer_parameters_match_the_config_file_and_build_the_run():
+    config = yaml.safe_load(find_config("explorer.yaml").read_text())["explorer"]["ros__parameters"]
+    params = ExplorerParams()
+    assert dataclasses.asdict(params) == config
+    run = params.exploration_config()
+    assert run.poses == 30 and run.detector.debounce_s == 0.06 and run.backoff_margin == 0.07
+    with pytest.raises(ValueError, match="debounce_s"):
+        dataclasses.replace(params, debounce_s=0.5).exploration_config()
 
 
 def test_malformed_limits_name_the_key(tmp_path):

@@ -17,7 +17,14 @@ from rosbags.typesys import Stores, get_typestore
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_learning.bags import BagWriter, topic_spec
-from bhr_learning.stage2 import Stage2Error, error_stats, learn_stage2, read_validation, reprojection_errors
+from bhr_learning.stage2 import (
+    Stage2Error,
+    error_stats,
+    learn_stage2,
+    read_stage2_summary,
+    read_validation,
+    reprojection_errors,
+)
 from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, read_limit_points
 from bhr_learning.stage2.limits import LearnedLimits, write_limits
 from bhr_learning.stage2.stops import StopEvidence
@@ -111,6 +118,21 @@ def learned(tmp_path_factory):
     write_limits(limits, out / "limits.yaml")
     summary = learn_stage2(root / "bag", out, seed=1, epochs=300, hidden=30)
     return summary, joints, markers, out
+
+
+def test_summary_file_has_one_typed_reader(learned, tmp_path):
+    summary, _, _, out = learned
+    read = read_stage2_summary(out / "stage2_summary.json")
+    assert read.version == 1 and read.to_dict() == summary
+    assert next(iter(json.loads((out / "stage2_summary.json").read_text()))) == "version"
+    assert read.samples == summary["samples"] and read.limits == summary["limits"]
+    broken = tmp_path / "stage2_summary.json"
+    broken.write_text(json.dumps({**summary, "version": 3}))
+    with pytest.raises(Stage2Error, match="version 3 is not supported"):
+        read_stage2_summary(broken)
+    broken.write_text(json.dumps({k: v for k, v in summary.items() if k != "validation"}))
+    with pytest.raises(Stage2Error, match="missing key 'validation'"):
+        read_stage2_summary(broken)
 
 
 def test_summary_counts_and_files(learned):

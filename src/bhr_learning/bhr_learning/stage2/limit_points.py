@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bhr_learning.stage2.limits import LimitsError
+from bhr_learning.stage2.limits import LimitsError, load_yaml
 
 __all__ = [
     "LIMIT_POINTS_VERSION",
@@ -127,12 +127,7 @@ def read_limit_points(path: str | Path) -> np.ndarray:
         The file is missing, not YAML, of another version, or lacks a point or coordinate (named).
     """
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise LimitsError(f"{path}: cannot read the limit points ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise LimitsError(f"{path}: not valid YAML ({exc})") from None
+    data = load_yaml(path, "the limit points")
     top = data.get("limit_points") if isinstance(data, Mapping) else None
     points = top.get("points") if isinstance(top, Mapping) else None
     if not isinstance(points, Mapping):

@@ -20,7 +20,7 @@ import yaml
 
 from bhr_learning.stage2.stops import StopEvidence
 
-__all__ = ["LIMITS_VERSION", "JointLimit", "LearnedLimits", "LimitsError", "read_limits", "write_limits"]
+__all__ = ["LIMITS_VERSION", "JointLimit", "LearnedLimits", "LimitsError", "load_yaml", "read_limits", "write_limits"]
 
 #: Version of the ``limits.yaml`` layout (``limits.version``).
 LIMITS_VERSION = 1
@@ -301,11 +301,15 @@ def read_limits(path: str | Path) -> LearnedLimits:
     LimitsError
         The file is missing, not YAML, or malformed (naming the key).
     """
+    return LearnedLimits.from_dict(load_yaml(path, "the limits file"), str(path))
+
+
+def load_yaml(path: str | Path, what: str) -> Any:
+    """The YAML document in ``path``; a missing or unreadable file, or bad YAML, is a LimitsError naming ``what``."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
-        raise LimitsError(f"{path}: cannot read the limits file ({exc.strerror})") from None
+        raise LimitsError(f"{path}: cannot read {what} ({exc.strerror})") from None
     except yaml.YAMLError as exc:
         raise LimitsError(f"{path}: not valid YAML ({exc})") from None
-    return LearnedLimits.from_dict(data, str(path))
