@@ -27,7 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from std_msgs.msg import String
 
+from bhr_driver.node_utils import PROGRESS_QOS
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import load_sim_config
 from bhr_ws.testing import needs_executables
@@ -141,3 +143,21 @@ def test_explorer_start_problems_are_one_clear_line(ros_graph, tmp_path):
         assert proc.popen.wait(timeout=60) == 1, proc.stderr()
         assert text in proc.stderr() and "Traceback" not in proc.stderr(), proc.stderr()
     assert not (tmp_path / "limits.yaml").exists()
+
+
+def test_explorer_milestones_are_published_on_its_progress_topic(ros_graph, tmp_path):
+    """What the demo prints comes from /explorer/progress, the same lines as the log, the last one included."""
+    from bhr_learning.stage2.limits import read_limits
+
+    progress = ros_graph.probe.subscribe("/explorer/progress", String, PROGRESS_QOS)
+    ros_graph.start("dynamixel_driver", {"port": "sim"})
+    explorer = ros_graph.start("explorer", {"poses": 12, "out": str(tmp_path), "max_speed": 3.0})
+    assert explorer.popen.wait(timeout=240) == 0, explorer.stderr()[-3000:]
+    texts = [m.data for m in progress.messages]
+    assert texts[0].startswith("exploring from [")
+    assert [t for t in texts if t.startswith("pose ")][-1].startswith("pose 12/12, ETA")
+    assert any(" stop at " in t for t in texts)
+    assert texts[-1].startswith(f"exploration finished; limits (deg) written to {tmp_path / 'limits.yaml'}: ")
+    log = explorer.stderr()
+    assert all(t in log for t in texts)
+    read_limits(tmp_path / "limits.yaml")

@@ -179,7 +179,8 @@ class Explorer(Node):
         path = write_limits(self._limits, self._out / "limits.yaml")
         self._progress(f"exploration finished; limits (deg) written to {path}: {self._limits.describe()}")
         if not self._stay_up:
-            rclpy.try_shutdown(context=self.context)
+            # Exit a moment later, still spinning, so the last progress message reaches the subscribers.
+            self.create_timer(0.5, lambda: rclpy.try_shutdown(context=self.context), clock=self._steady)
 
 
 def main(args: list[str] | None = None) -> None:
