@@ -22,7 +22,6 @@ recorder finalises its bag on SIGINT).
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import time
@@ -39,6 +38,7 @@ from bhr_driver.sim.chain import load_sim_config
 from bhr_learning.babbling import BabblingData, truth_limbs_from_sim
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
+from bhr_learning.stage2 import read_stage2_summary
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
 from bhr_ws.imitate import run_imitation
 from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscriptions
@@ -317,11 +317,11 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         f"({stats['missing']} of {stats['n'] + stats['missing']} hand positions lost; bound "
         f"{check.bound['median']:.0f} / {check.bound['p95']:.0f} px)"
     )
-    summary = json.loads((run / "stage2_summary.json").read_text())
+    summary = read_stage2_summary(run / "stage2_summary.json")
     return {
         "bag": str(bag),
-        "samples": summary.get("samples"),
-        "limits": summary.get("limits"),
+        "samples": summary.samples,
+        "limits": summary.limits,
         "reprojection_px": stats,
         "within_bound": check.within_bound,
     }

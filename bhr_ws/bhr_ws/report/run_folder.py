@@ -375,7 +375,7 @@ class RunFolder:
         return out
 
     def limits(self) -> dict[str, Any] | None:
-        """``limits.yaml``'s joints (bhr_learning.exploration.write_limits), or None when absent or unreadable."""
+        """``limits.yaml``'s joints (bhr_learning.stage2.limits.write_limits), or None when absent or unreadable."""
         rel = "limits.yaml"
         data = self._once(rel, lambda: self._yaml(rel, "2"))
         if data is None:
@@ -386,7 +386,7 @@ class RunFolder:
         return joints
 
     def limit_points(self) -> dict[str, Any] | None:
-        """``limit_points.yaml``'s points (bhr_learning.exploration.write_limit_points), or None when absent."""
+        """``limit_points.yaml``'s points (bhr_learning.stage2.limit_points.write_limit_points), or None when absent."""
         rel = "limit_points.yaml"
         data = self._once(rel, lambda: self._yaml(rel, "2"))
         if data is None:

@@ -27,11 +27,11 @@ from bhr_imitation.retarget import (
     Retargeting,
     fit_linear_1d,
     fit_retargeting,
-    limit_points,
     plan_imitation,
     smooth,
 )
 from bhr_imitation.stage2_inputs import Stage2Model
+from bhr_learning.stage2.limit_points import limit_points
 
 __all__ = [
     "LOCAL_SIZE_NEIGHBOURS",

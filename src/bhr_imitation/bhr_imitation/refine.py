@@ -36,11 +36,11 @@ class PonnetInverseModel:
 
     Parameters
     ----------
-    inverse : bhr_learning.ponnet.Ponnet
+    inverse : bhr_learning.stage2.ponnet.Ponnet
         Marker features (:data:`FEATURES`, any column order) -> joint angles.
     lower, upper : (J,) arrays
         Joint limits in the inverse's output order (rad).
-    forward : bhr_learning.ponnet.Ponnet, optional
+    forward : bhr_learning.stage2.ponnet.Ponnet, optional
         Joint angles -> features; needed when ``refine_steps > 0``.
     refine_steps : int
         Adam steps through the forward model (docs/design.md, "Stage 3: imitation"); 0 = the plain inverse, clamped.

@@ -34,7 +34,7 @@ from bhr_imitation.refine import SEEN_WEIGHT, SIZE_WEIGHT
 from bhr_imitation.rehearsal import REHEARSAL_ROUNDS, Rehearsal
 from bhr_imitation.stage2_inputs import Stage2Model, load_stage2
 from bhr_imitation.table3 import ImitationScores, score_imitation
-from bhr_learning.exploration import PoseSequence, segment_durations
+from bhr_learning.stage2.poses import PoseSequence, segment_durations
 
 __all__ = ["SETTINGS", "TAIL_TIMEOUT_S", "ImitationRunner", "ImitatorParams", "Tick", "load_imitation", "run_folders"]
 
