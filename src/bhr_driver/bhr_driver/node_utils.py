@@ -142,6 +142,11 @@ class ProgressReporter:
         self._node.get_logger().info(text)
         self._pub.publish(String(data=text))
 
+    def warning(self, text: str) -> None:
+        """Log ``text`` at warning level and publish it (a milestone the launcher should show as a concern)."""
+        self._node.get_logger().warning(text)
+        self._pub.publish(String(data=text))
+
 
 def _descriptor_of(spec: ParamSpec) -> ParameterDescriptor:
     info = spec.info

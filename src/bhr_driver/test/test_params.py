@@ -125,7 +125,7 @@ def test_progress_is_logged_and_published_latched(ros_context):
     try:
         say = ProgressReporter(node)
         say("trial 1/20")
-        say("trial 2/20")
+        say.warning("trial 2/20")
         got = []
         # Subscribed after both were published: the latched history still delivers them.
         listener.create_subscription(String, "/param_check/progress", lambda m: got.append(m.data), PROGRESS_QOS)

@@ -153,7 +153,7 @@ class Explorer(Node):
         if event.kind == "stop":
             self._progress(text)
         else:
-            self.get_logger().warning(text)
+            self._progress.warning(text)
 
     def _publish(self, q: np.ndarray) -> None:
         msg = JointState(name=self._names, position=[float(v) for v in q])
