@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import signal
 import sys
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -18,6 +19,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
@@ -126,6 +128,9 @@ class DiagnosticsPublisher:
         self._pub.publish(array)
 
 
+_REPORTERS: weakref.WeakSet[ProgressReporter] = weakref.WeakSet()
+
+
 class ProgressReporter:
     """A node's milestones (``trial 3/20``, ``pose 5/30, ETA 40 s``), logged and published on ``~/progress``.
 
@@ -136,11 +141,23 @@ class ProgressReporter:
     def __init__(self, node: Node) -> None:
         self._node = node
         self._pub = node.create_publisher(String, "~/progress", PROGRESS_QOS)
+        _REPORTERS.add(self)
 
     def __call__(self, text: str) -> None:
         """Log ``text`` at info level and publish it."""
         self._node.get_logger().info(text)
         self._pub.publish(String(data=text))
+
+    def flush(self, timeout_s: float = 1.0) -> bool:
+        """Wait until every subscriber has acknowledged what was published (False if ``timeout_s`` ran out).
+
+        :func:`run_node` calls it before the node is destroyed, so a node's last milestone ("exploration
+        finished", "babbling done") reaches its launcher even when the node exits right after saying it.
+        """
+        try:
+            return self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+        except Exception:
+            return False
 
     def warning(self, text: str) -> None:
         """Log ``text`` at warning level and publish it (a milestone the launcher should show as a concern)."""
@@ -257,6 +274,8 @@ def run_node(
         if node is not None:
             if cleanup is not None:
                 cleanup(node)
+            for reporter in [r for r in _REPORTERS if r._node is node]:
+                reporter.flush()
             node.destroy_node()
         rclpy.try_shutdown()
     if failed:

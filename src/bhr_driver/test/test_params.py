@@ -166,3 +166,26 @@ def test_diagnostics_are_published_from_ros_free_statuses(ros_context):
         executor.shutdown()
         listener.destroy_node()
         node.destroy_node()
+
+
+def test_flush_waits_for_the_subscriber_to_acknowledge(ros_context):
+    node = make_node(ros_context)
+    listener = Node("progress_listener", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    try:
+        say = ProgressReporter(node)
+        got = []
+        listener.create_subscription(String, "/param_check/progress", lambda m: got.append(m.data), PROGRESS_QOS)
+        executor.add_node(listener)
+        deadline = time.monotonic() + 20.0
+        while node.count_subscribers("/param_check/progress") == 0 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        say("babbling done")
+        assert say.flush(timeout_s=10.0)
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert got == ["babbling done"]
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+        node.destroy_node()
