@@ -22,7 +22,7 @@ setup(
             "recorder = bhr_learning.bags.recorder_node:main",
             "babbler = bhr_learning.stage1.babbler_node:main",
             "learner = bhr_learning.learner_node:main",
-            "explorer = bhr_learning.explorer_node:main",
+            "explorer = bhr_learning.stage2.explorer_node:main",
         ],
     },
 )

@@ -141,7 +141,7 @@ def limb_sensitivity(forward: Any, limbs: Sequence[Sequence[str]], samples: np.n
 
     Parameters
     ----------
-    forward : bhr_learning.ponnet.Ponnet
+    forward : bhr_learning.stage2.ponnet.Ponnet
         Joint angles -> :data:`FEATURES` (any order).
     limbs
         Joint names of each limb (inputs of ``forward``).

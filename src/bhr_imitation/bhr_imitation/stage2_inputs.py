@@ -43,7 +43,7 @@ class Stage2Model:
     inverse
         The inverse model (joints clamped to :attr:`lower` / :attr:`upper`).
     robot_points
-        (8, 3) the robot's limit points ``[x, y, s]`` (px) in :data:`bhr_imitation.retarget.LIMIT_POINT_NAMES`
+        (8, 3) the robot's limit points ``[x, y, s]`` (px) in :data:`bhr_learning.stage2.limit_points.LIMIT_POINT_NAMES`
         order.
     lower, upper
         Joint limits used (rad), in :attr:`inverse` joint order.
@@ -110,8 +110,10 @@ def load_stage2(
         A file is missing (named, with "run stage 2 first"), damaged or does not fit the others.
     """
     from bhr_driver.robot_model import RobotDescription, RobotDescriptionError
-    from bhr_learning.exploration import LimitsError, read_limit_points, read_limits
-    from bhr_learning.ponnet import Ponnet, PonnetFileError
+    from bhr_learning.stage2.limit_points import read_limit_points
+    from bhr_learning.stage2.limits import LimitsError, read_limits
+    from bhr_learning.stage2.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet_files import PonnetFileError
 
     run = Path(run_dir)
     need_forward = bool(refine_steps) or decouple_arms

@@ -19,7 +19,7 @@ from bhr_imitation.features import FEATURES, ImitationError
 from bhr_imitation.planning import command_velocities, prepare_imitation, read_demonstrations
 from bhr_imitation.refine import AVOID_RADIUS, PonnetInverseModel
 from bhr_imitation.rehearsal import lost_poses, rehearsal_plans, to_rehearse
-from bhr_imitation.retarget import LIMIT_POINT_NAMES, ImitationPlan
+from bhr_imitation.retarget import ImitationPlan
 from bhr_imitation.stage2_inputs import Stage2Model, load_stage2
 from bhr_imitation.table3 import (
     TABLE3_VERSION,
@@ -31,6 +31,7 @@ from bhr_imitation.table3 import (
     table3_margins,
     write_results,
 )
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES
 
 
 # -- executed trajectory ---------------------------------------------------------------------------------------
@@ -257,7 +258,7 @@ def test_dtw_json_reads_back_as_written_and_older_files_still_read(demos, tmp_pa
 
 # -- the PONNET adapter ----------------------------------------------------------------------------------------------
 def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     joints = [f"j{k}" for k in range(6)]
     inverse = Ponnet(list(FEATURES), joints, hidden=8, seed=1)
@@ -280,7 +281,7 @@ def test_ponnet_inverse_is_clamped_and_refinement_moves_toward_the_targets():
 
 def test_size_weight_trades_the_size_error_for_x_and_y():
     """A size the arm cannot take where it is asked: weighted less, the refinement keeps x and y instead."""
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     joints = [f"j{k}" for k in range(6)]
     inverse = Ponnet(list(FEATURES), joints, hidden=8, seed=1)
@@ -361,7 +362,7 @@ def test_a_second_rehearsal_avoids_the_poses_lost_in_every_earlier_pass(monkeypa
 
 
 def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
@@ -472,7 +473,7 @@ def test_the_limb_to_marker_assignment_is_one_to_one_and_must_be_clear():
 
 @pytest.mark.parametrize("refine_steps", [0, 60])
 def test_decoupled_inverse_keeps_the_left_arm_when_only_the_right_target_changes(refine_steps):
-    from bhr_learning.ponnet import Ponnet
+    from bhr_learning.stage2.ponnet import Ponnet
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
