@@ -23,10 +23,11 @@ import pytest
 import yaml
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Int32
+from std_msgs.msg import Bool, Int32, String
 
+from bhr_driver.node_utils import PROGRESS_QOS
 from bhr_driver.robot_model import RobotDescription, find_config
-from bhr_learning.babbler_node import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
+from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
 from bhr_ws.graph import find_executable
 from bhr_ws.progress import wait_exit
 
@@ -53,6 +54,7 @@ def test_babbler_commands_stay_inside_limits_are_smooth_and_mark_trials(ros_grap
     commands = probe.subscribe("joint_commands", JointState, RELIABLE)
     trials = probe.subscribe("babble/trial", Int32, RELIABLE)
     done = probe.subscribe("babble/done", Bool, LATCHED)
+    progress = probe.subscribe("/babbler/progress", String, PROGRESS_QOS)
     # An initial pose near the limits (the amplitude must shrink there), reported in two partial messages
     # per cycle, as a driver does when some reads fail.
     initial = {name: 0.0 for name in JOINTS}
@@ -72,6 +74,10 @@ def test_babbler_commands_stay_inside_limits_are_smooth_and_mark_trials(ros_grap
     assert wait_exit(ros_graph, babbler, 60) == 0
     assert done.wait(1, 10)[0].data is True
     assert [m.data for m in trials.wait(4, 10)] == [0, 1, 2, -1]
+    # The milestones the log shows, on ~/progress too.
+    milestones = [m.data for m in progress.wait(4, 10)]
+    assert milestones[0] == "trial 1/3" and milestones[1].startswith("trial 2/3")
+    assert milestones[-1].startswith("back at the initial pose after ")
 
     plan = plan_babbling(
         JOINTS,
@@ -169,12 +175,12 @@ def learned_and_true_limbs(out: Path, sim_config: Path | None) -> tuple[list[lis
     """The limbs of body_schema.yaml (each motor 1..6 in exactly one) and the simulated world's arms."""
     from bhr_driver.sim.chain import load_sim_config
     from bhr_learning import stage1
-    from bhr_learning.babbling import truth_limbs_from_sim
+    from bhr_ws.sim_world import truth_limbs_from_sim
 
     schema = stage1.read_body_schema(out / "body_schema.yaml")
-    found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
+    found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
     assert sorted(m for limb in found for m in limb) == [1, 2, 3, 4, 5, 6], found
-    assert schema["readout"] == "curvature"  # the independent design makes the sign-free readout applicable
+    assert schema.readout == "curvature"  # the independent design makes the sign-free readout applicable
     truth, _ = truth_limbs_from_sim(load_sim_config(str(sim_config) if sim_config else None), ROBOT)
     return found, sorted(sorted(limb) for limb in truth)
 

@@ -35,9 +35,9 @@ from std_srvs.srv import Trigger
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import load_sim_config
-from bhr_learning.babbling import BabblingData, truth_limbs_from_sim
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
+from bhr_learning.stage1.babbling import BabblingData
 from bhr_learning.stage2 import read_stage2_summary
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
 from bhr_ws.imitate import run_imitation
@@ -45,6 +45,7 @@ from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscri
 from bhr_ws.report import write_report
 from bhr_ws.robot import start_robot
 from bhr_ws.runs import RUN_FILE, STAGES, RunRecord
+from bhr_ws.sim_world import truth_limbs_from_sim
 from bhr_ws.world_check import CHECK_FILE, check_inverse
 
 STAGE_NAMES = {1: "limb affordance by motor babbling", 2: "self-exploration and PONNET", 3: "imitation and DTW"}
@@ -220,8 +221,8 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
 def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
     """The learned limbs and, on the simulated robot, the simulated wiring they should equal."""
     schema = read_body_schema(run / "body_schema.yaml")
-    found = sorted(sorted(int(m) for m in limb) for limb in schema["limbs"])
-    out: dict[str, Any] = {"limbs": found, "readout": schema.get("readout")}
+    found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
+    out: dict[str, Any] = {"limbs": found, "readout": schema.readout}
     truth = simulated_truth() if options.sim else None
     if truth is not None:
         out["truth_limbs"] = truth

@@ -25,10 +25,10 @@ from typing import Any
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import load_sim_config
-from bhr_learning.babbling import truth_limbs_from_sim
 from bhr_ws.report.page import Markup, Verdict, block, first_verdict, guard, image, join, limbs_text, num, table, tag
 from bhr_ws.report.run_folder import SWEEP, RunFolder, SectionError, as_float
 from bhr_ws.report.study import CHANCE, SILHOUETTE_TOLERANCE, STUDY_K, STUDY_LIMBS, STUDY_SILHOUETTE
+from bhr_ws.sim_world import truth_limbs_from_sim
 
 __all__ = ["section"]
 
