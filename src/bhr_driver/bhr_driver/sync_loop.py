@@ -394,7 +394,14 @@ class ServoChain:
             if servo.online or now - servo.last_ping < self.settings.reping_period_s:
                 continue
             servo.last_ping = now
-            if self.bus.ping(servo.joint.servo_id) is not None:
+            try:
+                answered = self.bus.ping(servo.joint.servo_id) is not None
+            except CorruptReply as exc:
+                # A garbled answer (a late reply of an earlier read, noise on the line) is not the servo back:
+                # it stays offline until a clean ping, and the driver keeps running.
+                result.events.append(("warn", f"{servo.joint.name} re-ping: {exc}; still offline"))
+                continue
+            if answered:
                 servo.needs_init = True
                 servo.online = True
                 servo.consecutive_failures = 0

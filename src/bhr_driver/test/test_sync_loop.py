@@ -138,6 +138,23 @@ def test_a_silent_servo_is_stale_then_offline_then_back(rig):
     assert chain.health(now=3.1)[2].level == "ok"
 
 
+def test_a_garbled_answer_to_the_re_ping_keeps_the_servo_offline_and_the_loop_running(rig):
+    chain, _, behaviour = rig
+    behaviour.silent.add(2)
+    for t in range(3):
+        chain.cycle(now=float(t))
+    assert not chain.by_name["b"].online
+    # The servo answers again, but its reply is garbled (what a late reply of an earlier read looks like).
+    behaviour.silent.clear()
+    behaviour.bad_checksum.add(2)
+    garbled = chain.cycle(now=3.0)
+    assert [level for level, _ in garbled.events] == ["warn"]
+    assert "b re-ping" in garbled.events[0][1] and "still offline" in garbled.events[0][1]
+    assert not chain.by_name["b"].online and garbled.readings()[0] == ["a"]
+    behaviour.bad_checksum.clear()
+    assert [text for _, text in chain.cycle(now=4.0).events] == ["b (id 2) answers again"]
+
+
 def test_a_new_error_bit_is_reported_once_and_in_the_diagnostics(rig):
     chain, _, behaviour = rig
     behaviour.error[1] = int(ErrorBit.OVERHEATING)
