@@ -3,9 +3,9 @@
 A module fixture builds one complete run folder: stage 1 with ``run_sweep`` on two short simulated babbling
 sessions (geometric fixation, 2 restarts, 2 small grids) plus ``write_body_schema`` and the learner's
 ``write_babbling_data``; stage 2 with ``learn_stage2`` on a small synthetic exploration bag (a small network,
-few epochs) plus a ``stage2_check.json`` written by bhr_ws.world_check's writer; stage 3 with a hand-made
-``dtw.json`` / ``dtw.csv`` and three small PNGs (the imitator writes the real ones). Partial and broken folders
-are copies of it with files removed or damaged.
+few epochs) plus a ``stage2_check.json`` written by bhr_ws.world_check's writer; stage 3 with a hand-made matrix
+written by dtw.json's writer (``bhr_imitation.table3.Table3File``), a ``dtw.csv`` and three small PNGs (the
+imitator writes the real ones). Partial and broken folders are copies of it with files removed or damaged.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
+from bhr_imitation.table3 import Table3File
 from bhr_ws.report import main, render_report, write_report
 from bhr_ws.world_check import TargetPool, WorldCheck
 
@@ -110,7 +111,7 @@ def write_exploration_bag(path: Path, names: list[str], frames: int = 120) -> No
 
 
 def write_stage3(run: Path) -> None:
-    """Stage 3's files by hand: a 4x4 matrix with a minimal diagonal, and three small figures."""
+    """Stage 3's files: a 4x4 matrix with a minimal diagonal by hand, and three small figures."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -118,24 +119,19 @@ def write_stage3(run: Path) -> None:
 
     matrix = [[1.1, 3.5, 6.0, 7.2], [3.9, 1.4, 5.5, 6.1], [6.6, 5.9, 1.7, 8.8], [7.0, 6.4, 9.0, 2.2]]
     series = [[2.1, 2.0, 2.9, 3.2], [2.7, 1.2, 3.2, 2.8], [3.2, 3.3, 2.3, 2.9], [2.4, 2.9, 2.8, 2.3]]
-    # The keys bhr_imitation.table3.write_results writes ("rows" / "columns" are words there, not labels).
-    report = {
-        "labels": LABELS,
-        "rows": "robot",
-        "columns": "human (retargeted targets)",
-        "matrix": matrix,
-        "scope": "pooled",
-        "matrix_pooled": matrix,
-        "matrix_series": series,
-        "every_diagonal_is_minimum": True,
-        "study_table3": {"labels": LABELS, "diagonal": dict(zip(LABELS, [1.22, 1.6, 1.62, 2.69], strict=True))},
-        "retargeting": {"residual_px": 3.4, "affine": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]},
-        "clamped": {label: {"right": 0, "left": 2} for label in LABELS},
-        "lost_markers": {label: {"red": 1, "green": 0} for label in LABELS},
-        "samples": {label: {"steps": 30, "bvh_frames": 400} for label in LABELS},
-        "period_s": 0.125,
-    }
-    (run / "dtw.json").write_text(json.dumps(report))
+    Table3File(
+        labels=LABELS,
+        matrix=np.array(matrix),
+        scope="pooled",
+        matrices={"pooled": np.array(matrix), "series": np.array(series)},
+        every_diagonal_is_minimum=True,
+        study_table3={"labels": LABELS, "diagonal": dict(zip(LABELS, [1.22, 1.6, 1.62, 2.69], strict=True))},
+        retargeting={"residual_px": 3.4, "affine": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]},
+        clamped={label: {"right": 0, "left": 2} for label in LABELS},
+        lost_markers={label: {"red": 1, "green": 0} for label in LABELS},
+        samples={label: {"steps": 30, "bvh_frames": 400} for label in LABELS},
+        period_s=0.125,
+    ).write(run / "dtw.json")
     rows = [",".join(["", *LABELS])] + [",".join([lab, *map(str, r)]) for lab, r in zip(LABELS, matrix, strict=True)]
     (run / "dtw.csv").write_text("\n".join(rows) + "\n")
     for n in (35, 36, 37):
@@ -320,12 +316,31 @@ def test_malformed_files_are_named_and_the_page_still_builds(full_run, tmp_path)
     assert "<code>run.json</code>: cannot be read as JSON" in box
     assert "<code>stage1_sweep/summary.json</code>: expected a JSON object, found list" in box
     assert "<code>stage2_check.json</code>" in box and "reprojection_px" in box
-    assert "<code>dtw.json</code>: 4 row and 4 column labels, but rows of [2] values" in box
+    assert "<code>dtw.json</code>: &#x27;matrix&#x27; has shape (1, 2), expected 4 x 4" in box
     assert "<code>body_schema.yaml</code>: not valid YAML" in box
-    assert "<code>stage2_summary.json</code>: unexpected content, the ponnet section is left out (KeyError" in box
+    assert "<code>stage2_summary.json</code>: missing key &#x27;bag&#x27;" in box
     # What could be read is still shown.
     parsed = parse(page)
     assert "stage1_sweep/figure34.png" in parsed.images and all((run / s).is_file() for s in parsed.images)
+
+
+def test_files_the_producers_readers_refuse_are_named_with_their_reason(full_run, tmp_path):
+    run = copy_run(full_run, tmp_path)
+    (run / "limits.yaml").write_text("limits: {joints: {}}\n")
+    (run / "limit_points.yaml").write_text("limit_points: [unclosed\n")
+    (run / "babbling_data.csv").write_text("a,b\n1,2\n")
+    (run / "dtw.json").write_text("{not json")
+    page = render_report(run)
+    box = missing_box(page)
+    assert "<code>limits.yaml</code>: expected a mapping &#x27;limits&#x27; with a non-empty mapping" in box
+    assert "<code>limit_points.yaml</code>: not valid YAML" in box
+    assert "<code>babbling_data.csv</code>: no header line" in box
+    assert "<code>dtw.json</code>: cannot read the Table-3 file" in box
+    assert 'v-not-available">not available</span> limits.yaml: expected a mapping' in page
+    assert 'v-not-available">not available</span> limit_points.yaml: not valid YAML' in page
+    # A dtw.json that is there but unreadable is not replaced by dtw.csv.
+    assert 'v-not-available">not available</span> dtw.json / dtw.csv: cannot read the Table-3 file' in page
+    assert "babbling_data.csv cannot be read (no header line" in page
 
 
 def test_empty_folder_and_hostile_text(tmp_path):
@@ -355,7 +370,7 @@ def test_console_entry_rewrites_the_report(full_run, tmp_path, capsys):
 def test_table3_and_figure34_verdicts_by_hand(tmp_path):
     # Pull's robot motion is nearer the push demonstration (3.0 < 3.5).
     matrix = [[1.0, 4.0, 6.0, 7.0], [3.0, 3.5, 5.0, 6.0], [6.0, 5.0, 1.5, 8.0], [7.0, 6.0, 9.0, 2.0]]
-    (tmp_path / "dtw.json").write_text(json.dumps({"labels": LABELS, "matrix": matrix}))
+    Table3File(labels=LABELS, matrix=np.array(matrix)).write(tmp_path / "dtw.json")
     sweep = tmp_path / "stage1_sweep"
     sweep.mkdir()
     rows = ["dataset,method,grid,mean_score,std,restarts,abs_corr_mean,network_effects_mean,diverged,mean_converged"]
@@ -382,7 +397,7 @@ def test_figures_follow_the_imitated_motions(tmp_path):
     assert figure_groups(list("abcde")) == {35: ["a", "b"], 36: ["c", "d"], 37: ["e"]}
     assert figure_groups(["wave"]) == {35: ["wave"]}
     # One user motion: Figure 35 only; 36 and 37 are not expected, so not "missing".
-    (tmp_path / "dtw.json").write_text(json.dumps({"labels": ["wave"], "matrix": [[0.8]]}))
+    Table3File(labels=["wave"], matrix=np.array([[0.8]])).write(tmp_path / "dtw.json")
     page = render_report(tmp_path)
     assert "Figure 36: not written, as this run imitated only 1 motion(s)" in page
     box = missing_box(page)

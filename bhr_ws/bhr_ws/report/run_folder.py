@@ -2,10 +2,13 @@
 
 :class:`RunFolder` loads and caches the files and records every problem (a file absent, and why from
 ``run.json``'s statuses; a file that cannot be read or lacks what a section needs) for the box at the top of the
-page. Each handed-on file is parsed in ONE function here (:meth:`RunFolder.body_schema`, :meth:`RunFolder.limits`,
-:meth:`RunFolder.dtw`, ...), so the sections never open a file themselves. ``run.json`` is read by
-:class:`bhr_ws.runs.RunRecord` and ``stage2_check.json`` by :class:`bhr_ws.world_check.WorldCheck`, their
-producers' readers. See docs/design.md, "The demo".
+page. Each handed-on file is read in ONE method here (:meth:`RunFolder.body_schema`, :meth:`RunFolder.limits`,
+:meth:`RunFolder.dtw`, ...), so the sections never open a file themselves. Where the producer has a typed reader
+the method calls it (``run.json``: :class:`bhr_ws.runs.RunRecord`; ``babbling_data.csv``:
+:func:`bhr_learning.learner.read_babbling_data`; ``limits.yaml``, ``limit_points.yaml``, ``stage2_summary.json``:
+:mod:`bhr_learning.stage2`'s readers; ``stage2_check.json``: :class:`bhr_ws.world_check.WorldCheck`; ``dtw.json``:
+:class:`bhr_imitation.table3.Table3File`), and a file it refuses is a problem naming the file and the reader's
+reason. See docs/design.md, "The demo".
 """
 
 from __future__ import annotations
@@ -18,8 +21,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
+from bhr_imitation.table3 import Table3File, Table3FileError
+from bhr_learning.learner import read_babbling_data
+from bhr_learning.stage2 import (
+    LIMIT_POINT_NAMES,
+    LearnedLimits,
+    LimitsError,
+    Stage2Error,
+    Stage2Summary,
+    read_limit_points,
+    read_limits,
+)
 from bhr_ws.runs import RUN_FILE, RunFileError, RunRecord, StageRecord
 from bhr_ws.world_check import CheckFileError, WorldCheck
 
@@ -90,12 +105,12 @@ class SectionError(Exception):
 
 @dataclass
 class DtwTable:
-    """Table 3 as read: robot labels (rows), human labels (columns), the matrix, all of dtw.json, the file."""
+    """Table 3 as read: robot labels (rows), human labels (columns), the matrix, dtw.json (None: from dtw.csv)."""
 
     rows: list[str]
     cols: list[str]
     matrix: list[list[float]]
-    data: dict[str, Any]
+    table3: Table3File | None
     source: str
 
 
@@ -237,6 +252,26 @@ class RunFolder:
             self.missing(rel, f"cannot be read ({exc})")
             return None
 
+    def _typed(self, rel: str, stage: str, reader: Callable[[Path], Any], errors: tuple[type[Exception], ...]) -> Any:
+        """The producer's ``reader(path)`` of ``rel`` (read once), or None with the problem recorded: the file
+        absent, unreadable, or refused by the reader with one of ``errors`` (its message is the reason)."""
+
+        def load() -> Any:
+            path = self.root / rel
+            if not path.is_file():
+                self.absent(rel, stage)
+                return None
+            try:
+                return reader(path)
+            except (OSError, UnicodeDecodeError) as exc:
+                self.missing(rel, f"cannot be read ({exc})")
+            except errors as exc:
+                # The readers name the file by its full path; the box names it by ``rel`` already.
+                self.missing(rel, " ".join(str(exc).removeprefix(f"{path}: ").split()))
+            return None
+
+        return self._once(rel, load)
+
     def _once(self, key: str, load: Callable[[], Any]) -> Any:
         """``load()`` the first time, its result after (a SectionError is raised again each time)."""
         if key not in self._cache:
@@ -296,21 +331,16 @@ class RunFolder:
             raise SectionError(f"{rel}: expected a mapping with key 'body_schema'")
         return data
 
-    def babbling_fixations(self) -> tuple[list[tuple[float, float]], Any] | None:
-        """The fixation points of ``babbling_data.csv`` (its last two columns) and its number of trials (or '?')."""
+    def babbling_fixations(self) -> tuple[list[tuple[float, float]], int] | None:
+        """The fixation points of ``babbling_data.csv`` (its last two columns) and its number of trials."""
         rel = "babbling_data.csv"
-        rows = self.csv_rows(rel, "1")
-        if rows is None:
+        table = self._typed(rel, "1", read_babbling_data, (ValueError,))
+        if table is None:
             return None
-        header, values = rows[0], rows[1:]
-        try:
-            points = [(float(r[-2]), float(r[-1])) for r in values]
-        except (ValueError, IndexError) as exc:
-            raise SectionError(f"{rel}: the last two columns must be the fixation x, y ({exc})") from None
-        if not points:
+        if not len(table.rows):
             raise SectionError(f"{rel}: no rows")
-        trials = len({r[0] for r in values}) if header and header[0] == "trial" else "?"
-        return points, trials
+        points = [(float(x), float(y)) for x, y in table.rows[:, -2:]]
+        return points, len(np.unique(table.trial))
 
     def correlation_matrix(self, rel: str) -> tuple[list[int], list[list[float]]] | None:
         """A sweep's Table 1 / Table 2 CSV: motor ids and the square correlation matrix."""
@@ -374,32 +404,21 @@ class RunFolder:
                     )
         return out
 
-    def limits(self) -> dict[str, Any] | None:
-        """``limits.yaml``'s joints (bhr_learning.stage2.limits.write_limits), or None when absent or unreadable."""
+    def limits(self) -> LearnedLimits | None:
+        """``limits.yaml`` (bhr_learning.stage2.limits.read_limits), or None when absent or unreadable."""
         rel = "limits.yaml"
-        data = self._once(rel, lambda: self._yaml(rel, "2"))
-        if data is None:
-            return None
-        joints = (data.get("limits") or {}).get("joints") if isinstance(data, dict) else None
-        if not isinstance(joints, dict) or not joints:
-            raise SectionError(f"{rel}: expected a mapping limits.joints")
-        return joints
+        return self._typed(rel, "2", read_limits, (LimitsError,))
 
-    def limit_points(self) -> dict[str, Any] | None:
-        """``limit_points.yaml``'s points (bhr_learning.stage2.limit_points.write_limit_points), or None when absent."""
+    def limit_points(self) -> dict[str, np.ndarray] | None:
+        """``limit_points.yaml``'s points by name, each ``[x, y, s]`` (bhr_learning.stage2.read_limit_points)."""
         rel = "limit_points.yaml"
-        data = self._once(rel, lambda: self._yaml(rel, "2"))
-        if data is None:
-            return None
-        points = (data.get("limit_points") or {}).get("points") if isinstance(data, dict) else None
-        if not isinstance(points, dict):
-            raise SectionError(f"{rel}: expected a mapping limit_points.points")
-        return points
+        points = self._typed(rel, "2", read_limit_points, (LimitsError,))
+        return None if points is None else dict(zip(LIMIT_POINT_NAMES, points, strict=True))
 
-    def stage2_summary(self) -> dict[str, Any] | None:
-        """``stage2_summary.json`` (bhr_learning.stage2.learn_stage2), or None when absent or unreadable."""
+    def stage2_summary(self) -> Stage2Summary | None:
+        """``stage2_summary.json`` (bhr_learning.stage2.Stage2Summary), or None when absent or unreadable."""
         rel = "stage2_summary.json"
-        return self._once(rel, lambda: self._json_dict(rel, "2"))
+        return self._typed(rel, "2", Stage2Summary.read, (Stage2Error,))
 
     def feature_spread(self, features: Sequence[str]) -> dict[str, float]:
         """The standard deviation of each of ``features`` over ``ponnet_validation.csv``'s rows."""
@@ -420,27 +439,23 @@ class RunFolder:
     def stage2_check(self) -> WorldCheck | None:
         """``stage2_check.json`` (:class:`bhr_ws.world_check.WorldCheck`), or None when absent or unreadable."""
         rel = "stage2_check.json"
-        text = self.read_text(rel, "2")
-        if text is None:
-            return None
-        try:
-            return WorldCheck.from_dict(json.loads(text))
-        except json.JSONDecodeError as exc:
-            self.missing(rel, f"not valid JSON ({exc})")
-            return None
-        except CheckFileError as exc:
-            raise SectionError(f"{rel}: {exc}") from None
+        return self._typed(rel, "2", WorldCheck.read, (CheckFileError,))
 
     def dtw(self) -> DtwTable | None:
-        """Table 3 from ``dtw.json`` (bhr_imitation.table3.write_results), else ``dtw.csv``; None if neither."""
-        data = self._once("dtw.json", lambda: self._json_dict("dtw.json", "3"))
-        if data is not None:
-            labels = data["labels"] if isinstance(data.get("labels"), list) else None
-            matrix = data["matrix"] if isinstance(data.get("matrix"), list) else None
-            return DtwTable(*as_matrix(matrix, labels, labels, "dtw.json"), data, "dtw.json")
+        """Table 3 from ``dtw.json`` (:class:`bhr_imitation.table3.Table3File`), else ``dtw.csv``; None if neither.
+
+        ``dtw.csv`` is read only when ``dtw.json`` is absent: a ``dtw.json`` the reader refuses is a problem.
+        """
+        if self.exists("dtw.json"):
+            table3 = self._typed("dtw.json", "3", Table3File.read, (Table3FileError,))
+            if table3 is None:
+                return None
+            matrix = np.asarray(table3.matrix, dtype=float).tolist()
+            return DtwTable(list(table3.labels), list(table3.labels), matrix, table3, "dtw.json")
+        self.absent("dtw.json", "3")
         csv_rows = self.csv_rows("dtw.csv", "3")
         if csv_rows is None:
             return None
         body = csv_rows[1:]
         rows, cols, matrix = as_matrix([r[1:] for r in body], [r[0] for r in body], csv_rows[0][1:], "dtw.csv")
-        return DtwTable(rows, cols, matrix, {}, "dtw.csv")
+        return DtwTable(rows, cols, matrix, None, "dtw.csv")

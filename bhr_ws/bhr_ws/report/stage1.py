@@ -172,9 +172,11 @@ def _body_schema(run: RunFolder, entries, datasets, truth, truth_source) -> Mark
 
 def _figure14(run: RunFolder, entries, datasets, truth, truth_source) -> Markup:
     img = image(run, f"{SWEEP}/figure14.png", "1", "Figure 14: fixation path")
+    rel = "babbling_data.csv"
     read = run.babbling_fixations()
     if read is None:
-        ours = "The fixation path is drawn from the sweep's babbling sessions; babbling_data.csv is not here."
+        here = f"cannot be read ({run.problems[rel]})" if run.exists(rel) and rel in run.problems else "is not here"
+        ours = f"The fixation path is drawn from the sweep's babbling sessions; {rel} {here}."
         verdict = Verdict(
             "partly" if run.exists(f"{SWEEP}/figure14.png") else "not available",
             "the study shows the path as a picture with no number; without the robot's data matrix there is "

@@ -15,6 +15,7 @@ from typing import Any
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import load_sim_config
+from bhr_learning.stage2 import Stage2Summary
 from bhr_ws.report.page import Markup, Verdict, block, guard, image, join, num, table, tag
 from bhr_ws.report.run_folder import RunFolder, as_float
 from bhr_ws.report.study import STUDY_PONNET
@@ -56,13 +57,13 @@ def _sim_stops(run: RunFolder) -> tuple[dict[str, tuple[float, float]], str]:
 
 def _limits(run: RunFolder) -> Markup:
     rel = "limits.yaml"
-    joints = run.limits()
+    limits = run.limits()
     shows = (
         "Per joint: the software limits the driver never passes, the limits learned from the servo load at "
         "the mechanical stops (source 'stop') and, on the simulated robot, where its stops really are."
     )
     study = "A joint that hits a mechanical stop shows high load; those angles are recorded as its limits."
-    if joints is None:
+    if limits is None:
         return block(
             "Learned joint limits (limits.yaml)",
             shows,
@@ -73,23 +74,22 @@ def _limits(run: RunFolder) -> Markup:
     stops, stops_source = _sim_stops(run)
     rows = []
     found = expected = hit = false_stops = 0
-    for name, j in joints.items():
-        soft = j.get("software_rad") or [None, None]
-        soft_deg = [math.degrees(v) if as_float(v) is not None else None for v in soft]
-        cells: list[Any] = [name, f"{num(soft_deg[0], 1)} .. {num(soft_deg[1], 1)}"]
-        truth = stops.get(name)
+    for j in limits.joints:
+        soft_deg = [math.degrees(v) for v in j.software]
+        cells: list[Any] = [j.name, f"{num(soft_deg[0], 1)} .. {num(soft_deg[1], 1)}"]
+        truth = stops.get(j.name)
         for k, side in enumerate(("min", "max")):
-            learned = as_float(j.get(f"{side}_deg"))
-            source = j.get(f"{side}_source", "?")
-            ev = j.get(f"{side}_evidence") if isinstance(j.get(f"{side}_evidence"), dict) else None
-            text = f"{num(learned, 1)} ({source}" + (f", load {num(as_float(ev.get('effort')), 2)}" if ev else "") + ")"
+            learned = math.degrees(getattr(j, side))
+            source = j.source(side)
+            ev = getattr(j, f"{side}_evidence")
+            text = f"{num(learned, 1)} ({source}" + (f", load {num(ev.effort, 2)}" if ev else "") + ")"
             cls = "good" if source == "stop" else None
             found += source == "stop"
             if truth is not None and soft_deg[k] is not None:
                 inside = truth[k] > soft_deg[k] if side == "min" else truth[k] < soft_deg[k]
                 if inside:
                     expected += 1
-                    if source == "stop" and learned is not None and abs(learned - truth[k]) <= 3.0:
+                    if source == "stop" and abs(learned - truth[k]) <= 3.0:
                         hit += 1
                     else:
                         cls = "bad"
@@ -134,7 +134,7 @@ def _limits(run: RunFolder) -> Markup:
     )
 
 
-def _ponnet(run: RunFolder, summary: dict[str, Any] | None) -> Markup:
+def _ponnet(run: RunFolder, summary: Stage2Summary | None) -> Markup:
     shows = (
         "PONNET: a 3-layer network (one hidden layer) from the joint angles to the marker features [x, y, size] "
         "of the red (right) and green (left) hand, and its inverse; errors on the held-out validation rows."
@@ -148,10 +148,10 @@ def _ponnet(run: RunFolder, summary: dict[str, Any] | None) -> Markup:
             "No PONNET summary in this run.",
             Verdict("not available", f"stage2_summary.json: {run.problems.get('stage2_summary.json', 'absent')}"),
         )
-    config = summary["config"]
-    val = summary["validation"]
-    samples = summary.get("samples", {})
-    training = summary.get("training", {})
+    config = summary.config
+    val = summary.validation
+    samples = summary.samples
+    training = summary.training
     hidden, epochs = config.get("hidden"), config.get("epochs")
     runs = ", ".join(
         f"{d} {t.get('epochs_run', '?')} epochs (best {t.get('best_epoch', '?')})"
@@ -263,13 +263,13 @@ def _reprojection(run: RunFolder) -> Markup:
     )
 
 
-def _figure31(run: RunFolder, summary: dict[str, Any] | None) -> Markup:
+def _figure31(run: RunFolder, summary: Stage2Summary | None) -> Markup:
     images = [
         image(run, "ponnet_learning_curves.png", "2", "PONNET learning curves"),
         image(run, "ponnet_workspace.png", "2", "PONNET workspace"),
         image(run, "ponnet_forward_predictions.png", "2", "PONNET forward predictions"),
     ]
-    forward = (summary or {}).get("validation", {}).get("forward_rmse_px", {}) if isinstance(summary, dict) else {}
+    forward = summary.validation.get("forward_rmse_px", {}) if summary is not None else {}
     spread = run.feature_spread(list(forward))
     ratios = {f: as_float(forward[f]) / s for f, s in spread.items() if s > 0 and as_float(forward[f]) is not None}
     if ratios:
@@ -319,11 +319,7 @@ def _limit_points(run: RunFolder) -> Markup:
             "No limit points.",
             Verdict("not available", f"{rel}: {run.problems.get(rel, 'absent')}"),
         )
-    rows = [
-        [n, num(as_float(p.get("x")), 1), num(as_float(p.get("y")), 1), num(as_float(p.get("s")), 1)]
-        for n, p in points.items()
-        if isinstance(p, dict)
-    ]
+    rows = [[name, *(num(float(v), 1) for v in p)] for name, p in points.items()]
     verdict = Verdict("matched" if len(rows) == 8 else "not matched", f"{len(rows)} limit points (the study: 8)")
     return block(
         "The robot's 8 limit points (limit_points.yaml)",

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from bhr_imitation.table3 import Table3File
 from bhr_ws.report.page import Markup, Verdict, block, guard, image, join, num, short, table, tag
-from bhr_ws.report.run_folder import DtwTable, RunFolder, SectionError, as_float, as_matrix
+from bhr_ws.report.run_folder import DtwTable, RunFolder, SectionError, as_float
 from bhr_ws.report.study import FIGURE_NUMBERS, STUDY_TABLE3, STUDY_TABLE3_OFF, figure_groups
 
 __all__ = ["section"]
@@ -63,11 +64,11 @@ def _diagonal_checks(
     return out
 
 
-def _normalisation_text(normalisation: Any, scope: str) -> str:
-    """How dtw.json's trajectories were normalised, in words (files without the key: per-axis z-scores)."""
+def _normalisation_text(normalisation: str, scope: str) -> str:
+    """How dtw.json's trajectories were normalised, in words."""
     if normalisation == "common":
         return f"every axis centred and divided by one scale, all being image pixels ({scope} statistics)"
-    if normalisation in (None, "zscore"):
+    if normalisation == "zscore":
         return f"trajectories z-scored per axis ({scope} statistics)"
     return f"trajectories normalised by {normalisation} ({scope} statistics)"
 
@@ -122,7 +123,7 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
             Verdict("not available", f"dtw.json / dtw.csv: {why}"),
             anchor="table-3",
         )
-    rows, cols, m, data = read.rows, read.cols, read.matrix, read.data
+    rows, cols, m, t3 = read.rows, read.cols, read.matrix, read.table3
     checks = _diagonal_checks(rows, cols, m)
     judged = [c for c in checks if c[1] is not None]
     both = [c for c in judged if c[1] and c[2]]
@@ -154,13 +155,13 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
         ]
         for i, label in enumerate(rows)
     ]
-    scope = data.get("scope")
-    compared = data.get("columns") if isinstance(data.get("columns"), str) else "human demonstrations"
+    scope = t3.scope if t3 is not None else None
+    compared = t3.columns if t3 is not None else "human demonstrations"
     body: list[Any] = [
         tag(
             "p",
             f"Rows: the robot's executed motions; columns: {compared}"
-            + (f"; {_normalisation_text(data.get('normalisation'), scope)}." if isinstance(scope, str) else "."),
+            + (f"; {_normalisation_text(t3.normalisation, scope)}." if scope is not None else "."),
             cls="note",
         ),
         _matrix_table(rows, cols, m),
@@ -179,31 +180,36 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
             cls="note",
         ),
     ]
-    flag = data.get("every_diagonal_is_minimum")
-    if isinstance(flag, bool):
+    if t3 is not None:  # dtw.csv holds the matrix only
+        body += _dtw_json_parts(t3, rows, cols)
+    return block("Table 3: DTW of robot vs human motions", shows, study_text, ours, verdict, body, anchor="table-3")
+
+
+def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[Any]:
+    """What dtw.json adds to the matrix: its own check, the other normalisation, the retargeting, per-motion counts
+    and every other key."""
+    body: list[Any] = []
+    scope = t3.scope
+    if t3.every_diagonal_is_minimum is not None:
+        flag = t3.every_diagonal_is_minimum
         body.append(tag("p", f"dtw.json's own check, every diagonal the minimum of its row and column: {flag}."))
     # The same matrix with the other normalisation, when dtw.json carries it.
-    other = next((k for k in data if k.startswith("matrix_") and k != f"matrix_{scope}"), None)
+    other = next((k for k in t3.matrices if k != scope), None)
     if other is not None:
-        try:
-            o_rows, o_cols, o_m = as_matrix(data[other], rows, cols, f"dtw.json {other}")
-            body += [
-                tag("h4", f"The same with {other.removeprefix('matrix_')} normalisation ({other})"),
-                _matrix_table(o_rows, o_cols, o_m),
-            ]
-        except SectionError as exc:
-            body.append(tag("p", str(exc), cls="absent"))
-    retarget = data.get("retargeting") if isinstance(data.get("retargeting"), dict) else {}
-    residual = as_float(retarget.get("residual_px"))
-    per_motion_keys = [
-        (k, title)
+        body += [
+            tag("h4", f"The same with {other} normalisation (matrix_{other})"),
+            _matrix_table(rows, cols, t3.matrices[other].tolist()),
+        ]
+    residual = as_float((t3.retargeting or {}).get("residual_px"))
+    per_motion = [
+        (k, title, getattr(t3, k))
         for k, title in (
             ("samples", "samples"),
             ("clamped", "targets clamped"),
             ("joint_clamped", "joints clamped"),
             ("lost_markers", "markers lost"),
         )
-        if isinstance(data.get(k), dict)
+        if getattr(t3, k) is not None
     ]
     if residual is not None:
         body.append(
@@ -213,12 +219,12 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
                 f"residual {residual:.1f} px.",
             )
         )
-    if per_motion_keys:
+    if per_motion:
         body += [
             tag("h4", "Per motion"),
             table(
-                ["motion", *(t for _, t in per_motion_keys)],
-                [[label, *(_per_label(data[k], label) for k, _ in per_motion_keys)] for label in rows],
+                ["motion", *(t for _, t, _ in per_motion)],
+                [[label, *(_per_label(v, label) for _, _, v in per_motion)] for label in rows],
                 cls="kv",
             ),
         ]
@@ -236,9 +242,9 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
         "nearest",
         "diagonal_is_row_minimum",
         "diagonal_is_column_minimum",
-        *(k for k, _ in per_motion_keys),
+        *(k for k, _, _ in per_motion),
     }
-    rest = [[k, short(v)] for k, v in data.items() if k not in used and not k.startswith("matrix_")]
+    rest = [[k, short(v)] for k, v in t3.to_dict().items() if k not in used and not k.startswith("matrix_")]
     if rest:
         body.append(
             tag(
@@ -246,7 +252,7 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
                 join([tag("summary", "Everything else in dtw.json"), table(["key", "value"], rest, cls="kv")]),
             )
         )
-    return block("Table 3: DTW of robot vs human motions", shows, study_text, ours, verdict, body, anchor="table-3")
+    return body
 
 
 def _figure35_37(run: RunFolder, read: DtwTable | None, number: int, motions: list[str]) -> Markup:
