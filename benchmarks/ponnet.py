@@ -57,7 +57,8 @@ import torch  # noqa: E402
 from sklearn.exceptions import ConvergenceWarning  # noqa: E402
 from sklearn.neural_network import MLPRegressor  # noqa: E402
 
-from bhr_learning.stage2.ponnet import FEATURES, Ponnet, TrainConfig, cycle_error, train_validation_split  # noqa: E402
+from bhr_learning.stage2.ponnet import FEATURES, Ponnet, cycle_error  # noqa: E402
+from bhr_learning.stage2.ponnet_training import TrainConfig, train_validation_split  # noqa: E402
 from bhr_perception.render import SitRenderer  # noqa: E402
 from bhr_ws.sim_world import simulated_exploration  # noqa: E402
 

@@ -84,7 +84,8 @@ def write_quick_stage2(run: Path, rows: int = 400, epochs: int = 300, seed: int 
     from bhr_driver.sim.chain import load_sim_config
     from bhr_learning.stage2.limit_points import robot_limit_points, write_limit_points
     from bhr_learning.stage2.limits import LearnedLimits, write_limits
-    from bhr_learning.stage2.ponnet import FEATURES, TrainConfig, fit_both
+    from bhr_learning.stage2.ponnet import FEATURES, fit_both
+    from bhr_learning.stage2.ponnet_training import TrainConfig
     from bhr_learning.stage2.stops import StopEvidence
     from bhr_ws.sim_world import simulated_exploration
 

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from bhr_learning.stage2.ponnet import FEATURES, Ponnet, TrainConfig, cycle_error, fit_both, train_validation_split
+from bhr_learning.stage2.ponnet import FEATURES, Ponnet, cycle_error, fit_both
 from bhr_learning.stage2.ponnet_plots import plot_forward_predictions, plot_learning_curves, plot_workspace
+from bhr_learning.stage2.ponnet_training import TrainConfig, train_validation_split
 from bhr_perception.render import SitRenderer
 from bhr_ws.sim_world import simulated_exploration
 

@@ -8,16 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from bhr_learning.stage2.ponnet import (
-    ACTIVATIONS,
-    FEATURES,
-    Ponnet,
-    TrainConfig,
-    cycle_error,
-    data_sha256,
-    fit_both,
-    train_validation_split,
-)
+from bhr_learning.stage2.ponnet import FEATURES, Ponnet, cycle_error, fit_both
+from bhr_learning.stage2.ponnet_training import ACTIVATIONS, TrainConfig, data_sha256, train_validation_split
 
 L1, L2 = 0.068, 0.074  # the robot's upper arm and forearm (config/robot.yaml)
 

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from safetensors.torch import load_file
 
-from bhr_learning.stage2.ponnet import Ponnet, TrainConfig, data_sha256
+from bhr_learning.stage2.ponnet import Ponnet
 from bhr_learning.stage2.ponnet_files import FILE_FORMAT, PonnetFileError
+from bhr_learning.stage2.ponnet_training import TrainConfig, data_sha256
 
 
 def _data(n: int = 120, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -2,9 +2,10 @@
 
 Modules, in the order data flows: :mod:`.poses` and :mod:`.stops` (pose sequences, stop detection),
 :mod:`.limits` (``limits.yaml``), :mod:`.exploration` (the clock-injected run) and :mod:`.explorer_node` (its
-ROS edge); :mod:`.limit_points` (``limit_points.yaml``); :mod:`.ponnet`, :mod:`.ponnet_files`,
-:mod:`.ponnet_plots` (the network, its files, its figures); :mod:`.learn` (learning from the bag,
-``stage2_summary.json``). Importing this package does not import torch (only :mod:`.ponnet` does).
+ROS edge); :mod:`.limit_points` (``limit_points.yaml``); :mod:`.ponnet`, :mod:`.ponnet_training`,
+:mod:`.ponnet_files`, :mod:`.ponnet_plots` (the network, its training, its files, its figures); :mod:`.learn`
+(learning from the bag, ``stage2_summary.json``). Importing this package does not import torch (only the
+``ponnet*`` modules do).
 
 Design: docs/design.md, "Stage 2: exploration, learned limits, PONNET".
 """

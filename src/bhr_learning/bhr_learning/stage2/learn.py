@@ -69,7 +69,7 @@ class Stage2Summary:
         ``forward_rmse_px`` (per feature), ``inverse_rmse_rad`` (per joint), ``cycle_error_px``
         (:func:`error_stats`), on the held-out rows.
     training : dict
-        Per direction (``forward``, ``inverse``) :meth:`~bhr_learning.stage2.ponnet.TrainHistory.summary`.
+        Per direction (``forward``, ``inverse``) :meth:`~bhr_learning.stage2.ponnet_training.TrainHistory.summary`.
     limit_points : dict
         Name -> ``{"x", "y", "s"}`` in :data:`~bhr_learning.stage2.limit_points.LIMIT_POINT_NAMES` order.
     limits : dict or None
@@ -279,7 +279,7 @@ def learn_stage2(
         The bag lacks a topic or has the wrong types.
     """
     # torch is imported only when stage 2 really trains (not by the explorer node, which shares the package)
-    from bhr_learning.stage2 import ponnet, ponnet_plots
+    from bhr_learning.stage2 import ponnet, ponnet_plots, ponnet_training
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -293,11 +293,11 @@ def learn_stage2(
         )
     joints = dataset.select(names)
     markers = dataset.select(ponnet.FEATURES)
-    config = ponnet.TrainConfig(hidden=hidden, epochs=epochs, seed=seed)
+    config = ponnet_training.TrainConfig(hidden=hidden, epochs=epochs, seed=seed)
     forward, backward, histories = ponnet.fit_both(
         joints, markers, names, config, progress=progress or False, inverse=inverse
     )
-    train_rows, val_rows = ponnet.train_validation_split(len(joints), config.val_fraction, seed)
+    train_rows, val_rows = ponnet_training.train_validation_split(len(joints), config.val_fraction, seed)
 
     files: dict[str, Any] = {}
     files["forward"] = [str(p) for p in forward.save(out / "ponnet_forward")]

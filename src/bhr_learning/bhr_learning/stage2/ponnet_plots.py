@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bhr_learning.stage2.ponnet import FEATURES, Ponnet, TrainHistory, check_columns
+from bhr_learning.stage2.ponnet import FEATURES, Ponnet, check_columns
+from bhr_learning.stage2.ponnet_training import TrainHistory
 
 __all__ = ["plot_forward_predictions", "plot_learning_curves", "plot_workspace"]
 
