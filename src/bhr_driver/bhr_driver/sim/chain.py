@@ -22,7 +22,8 @@ from typing import Any, Protocol
 import yaml
 
 from bhr_driver.robot_model import find_config
-from bhr_driver.sim.servo import BROADCAST_ID, SimServo, baud_from_register, checksum
+from bhr_driver.sim.control_table import BROADCAST_ID, baud_from_register, checksum
+from bhr_driver.sim.servo import SimServo
 
 #: A real AX-12A drops a partial packet when no byte follows for about this long.
 PACKET_TIMEOUT_S = 0.010

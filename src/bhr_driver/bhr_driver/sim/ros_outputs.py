@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 
 from bhr_driver.node_utils import steady_timer
 from bhr_driver.sim.chain import SimChain, SimClock
-from bhr_driver.sim.servo import TICKS_PER_DEGREE
+from bhr_driver.sim.control_table import TICKS_PER_DEGREE
 
 _RAD_PER_TICK = math.radians(1.0 / TICKS_PER_DEGREE)
 
