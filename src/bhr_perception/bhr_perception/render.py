@@ -1,7 +1,8 @@
 """The simulated head camera: renders what the robot sees, with exact ground truth, ROS-free.
 
 The ``camera`` node (``source:=sim``) publishes these frames on ``camera/image_raw``; the egomotion and marker
-tests render them directly. Two scenes (geometry in :mod:`bhr_perception.scene`):
+tests render them directly. Two scenes (geometry in :mod:`bhr_perception.scene`, photo textures in
+:mod:`bhr_perception.textures`, planes, patches and shapes drawn by :mod:`bhr_perception.drawing`):
 
 ``crawl`` (stage 1)
     The robot on hands and knees on a brick / gravel floor facing a wall papered with real photographs
@@ -38,21 +39,33 @@ Realism knobs (:class:`Realism`, all off by default) are applied to the finished
 camera: blur (optics), flicker (exposure gain), noise (sensor), JPEG (transport); they never change the
 truth. Random draws of frame ``n`` (the n-th ``render`` call of a renderer) come from
 ``numpy.random.default_rng([seed, n, round(t * 1e6)])``: the same seed and the same sequence of calls give
-identical images.
+identical images. See docs/design.md, "Perception".
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from bhr_driver.robot_model import RobotDescription
+from bhr_perception.drawing import (
+    ONE,
+    SHIFT,
+    Drawer,
+    Plane,
+    capsule_drawer,
+    disc_drawer,
+    draw_plane,
+    make_patches,
+    paint_box,
+    paste_patches,
+    pixel_point,
+)
 from bhr_perception.scene import (
     CrawlGeometry,
     SitGeometry,
@@ -60,6 +73,7 @@ from bhr_perception.scene import (
     full_angles,
     sit_camera,
 )
+from bhr_perception.textures import crawl_floor_tiles, crawl_wall_mosaic, sit_table_texture, sit_wall_texture
 
 __all__ = [
     "MARKER_COLOURS",
@@ -79,12 +93,8 @@ MARKER_COLOURS: dict[str, tuple[str, tuple[int, int, int], tuple[int, int, int]]
     "red": ("right", (255, 28, 28), (200, 18, 18)),
     "green": ("left", (28, 210, 28), (18, 160, 18)),
 }
-_RIM_FRACTION = 0.28
-_RED_BOX = (220, 22, 22)
 _BACKGROUND = (92, 92, 100)  # beyond the planes (a view past the wall's edge)
 _NEAR = 0.03  # m: nothing nearer than this to the camera is drawn
-_SHIFT = 4  # OpenCV drawing sub-pixel bits
-_ONE = 1 << _SHIFT
 _MAX_COORD = 1.0e5  # px: beyond this a drawing primitive is off any image (and int32-safe after the shift)
 
 
@@ -174,182 +184,6 @@ class Frame:
     camera_pose: tuple[np.ndarray, np.ndarray]
 
 
-# --- textures ------------------------------------------------------------------------------------------------
-def _photo(name: str) -> np.ndarray:
-    from skimage import data
-
-    image = getattr(data, name)()
-    if image.ndim == 2:
-        image = np.repeat(image[..., None], 3, axis=2)
-    return np.ascontiguousarray(image[..., :3])
-
-
-def _tint(grey_rgb: np.ndarray, gains: tuple[float, float, float]) -> np.ndarray:
-    return np.clip(grey_rgb.astype(np.float32) * np.array(gains, np.float32), 0, 255).astype(np.uint8)
-
-
-@functools.cache
-def _wall_mosaic() -> np.ndarray:
-    """4 x 8 tiles of 300 px from eight real photographs; neighbours differ (shifted per row, mirrored)."""
-    names = ["astronaut", "coffee", "rocket", "chelsea", "camera", "grass", "gravel", "brick"]
-    tints = {"camera": (1.0, 0.95, 0.85), "grass": (0.75, 1.0, 0.6), "gravel": (0.9, 0.9, 1.0), "brick": (1, 0.8, 0.7)}
-    tiles = []
-    for name in names:
-        photo = _photo(name)
-        if name in tints:
-            photo = _tint(photo, tints[name])
-        tiles.append(cv2.resize(photo, (300, 300), interpolation=cv2.INTER_AREA))
-    rows = []
-    for r in range(4):
-        row = []
-        for c in range(8):
-            tile = tiles[(c + 3 * r) % 8]
-            if (r + c // 4) % 2:
-                tile = tile[:, ::-1]
-            row.append(tile)
-        rows.append(np.concatenate(row, axis=1))
-    return np.ascontiguousarray(np.concatenate(rows, axis=0))
-
-
-@functools.cache
-def _floor_tiles() -> np.ndarray:
-    """Brick and gravel in a checkerboard of 360 px tiles (warm tint), 5 x 2 tiles."""
-    brick = cv2.resize(_tint(_photo("brick"), (1.0, 0.82, 0.68)), (360, 360), interpolation=cv2.INTER_AREA)
-    gravel = cv2.resize(_tint(_photo("gravel"), (0.95, 0.9, 0.8)), (360, 360), interpolation=cv2.INTER_AREA)
-    rows = []
-    for r in range(2):
-        rows.append(np.concatenate([(brick, gravel)[(r + c) % 2][:, :: 1 - 2 * (c % 2)] for c in range(5)], axis=1))
-    return np.ascontiguousarray(np.concatenate(rows, axis=0))
-
-
-@functools.cache
-def _table_texture() -> np.ndarray:
-    # Tinted only slightly: low saturation keeps the table out of the markers' colour ranges.
-    gravel = _tint(_photo("gravel"), (1.0, 0.94, 0.84))
-    return np.ascontiguousarray(np.concatenate([gravel, gravel[:, ::-1]], axis=1))
-
-
-@functools.cache
-def _sit_wall_texture() -> np.ndarray:
-    rocket = _photo("rocket")
-    row = np.concatenate([rocket, rocket[:, ::-1]], axis=1)
-    return np.ascontiguousarray(np.concatenate([row, row], axis=0))
-
-
-def _patch_sources(scene: str) -> list[np.ndarray]:
-    if scene == "sit":
-        return [_tint(_photo("camera"), (0.85, 0.9, 1.0)), _tint(_photo("brick"), (0.9, 0.9, 0.9))]
-    return [_photo("rocket"), _photo("chelsea"), _photo("astronaut")]
-
-
-# --- planes --------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _Plane:
-    """A textured rectangle: texel (a, b) sits at ``origin + a * texel * e_col + b * texel * e_row``."""
-
-    texture: np.ndarray
-    origin: np.ndarray
-    e_col: np.ndarray
-    e_row: np.ndarray
-    texel: float
-    normal: np.ndarray  # towards the side the plane is seen from
-
-    @classmethod
-    def spanning(cls, texture: np.ndarray, origin, e_col, e_row, extent_col: float, normal) -> _Plane:
-        texel = extent_col / texture.shape[1]
-        return cls(
-            texture,
-            np.asarray(origin, float),
-            np.asarray(e_col, float),
-            np.asarray(e_row, float),
-            texel,
-            np.asarray(normal, float),
-        )
-
-    def point(self, a: float, b: float) -> np.ndarray:
-        return self.origin + self.texel * (a * self.e_col + b * self.e_row)
-
-    def contains(self, p: np.ndarray) -> bool:
-        rel = p - self.origin
-        a = float(rel @ self.e_col) / self.texel
-        b = float(rel @ self.e_row) / self.texel
-        h, w = self.texture.shape[:2]
-        return -0.5 <= a <= w - 0.5 and -0.5 <= b <= h - 0.5
-
-    def intersect(self, centre: np.ndarray, direction: np.ndarray) -> float | None:
-        """Ray parameter of the hit from the plane's front side, None if it misses the rectangle."""
-        towards = float(direction @ self.normal)
-        height = float((centre - self.origin) @ self.normal)
-        if towards >= 0 or height <= 0:
-            return None
-        s = -height / towards
-        return s if self.contains(centre + s * direction) else None
-
-
-def _clip_polygon(poly: list[tuple[float, float]], line: np.ndarray) -> list[tuple[float, float]]:
-    """Sutherland-Hodgman: keep the part of ``poly`` with ``line . (x, y, 1) >= 0``."""
-    out: list[tuple[float, float]] = []
-    n = len(poly)
-    for i in range(n):
-        p, q = poly[i], poly[(i + 1) % n]
-        fp = line[0] * p[0] + line[1] * p[1] + line[2]
-        fq = line[0] * q[0] + line[1] * q[1] + line[2]
-        if fp >= 0:
-            out.append(p)
-        if (fp >= 0) != (fq >= 0):
-            s = fp / (fp - fq)
-            out.append((p[0] + s * (q[0] - p[0]), p[1] + s * (q[1] - p[1])))
-    return out
-
-
-def _draw_plane(
-    image: np.ndarray, mask_scratch: np.ndarray, plane: _Plane, k: np.ndarray, rotation: np.ndarray, t: np.ndarray
-) -> None:
-    """Warp ``plane`` into ``image`` where it is visible (painter's order: call far planes first)."""
-    centre = -rotation.T @ t
-    if float((centre - plane.origin) @ plane.normal) <= 0:
-        return  # the camera is behind the plane
-    height, width = image.shape[:2]
-    # Plane texel -> image pixel homography, then its inverse (image -> texel) for the warp.
-    col = rotation @ plane.e_col * plane.texel
-    row = rotation @ plane.e_row * plane.texel
-    off = rotation @ plane.origin + t
-    h_plane = k @ np.column_stack([col, row, off])
-    h_inv = np.linalg.inv(h_plane)
-    # Rays d = R^T K^-1 p hit the plane from the front where d . normal < 0: a half-plane in the image.
-    front = -(plane.normal @ rotation.T @ np.linalg.inv(k))
-    # In that half-plane the homogeneous w of h_inv has one sign (both vanish on the plane's horizon).
-    sign = 1.0 if float(h_inv[2] @ front) > 0 else -1.0
-    g = sign * h_inv
-    tex_h, tex_w = plane.texture.shape[:2]
-    lines = [front, g[0] + 0.5 * g[2], (tex_w - 0.5) * g[2] - g[0], g[1] + 0.5 * g[2], (tex_h - 0.5) * g[2] - g[1]]
-    poly = [(-0.5, -0.5), (width - 0.5, -0.5), (width - 0.5, height - 0.5), (-0.5, height - 0.5)]
-    for line in lines:
-        poly = _clip_polygon(poly, line / max(float(np.abs(line[:2]).max()), 1e-12))
-        if len(poly) < 3:
-            return
-    pts = np.array(poly)
-    x0 = max(math.floor(pts[:, 0].min()), 0)
-    y0 = max(math.floor(pts[:, 1].min()), 0)
-    x1 = min(math.ceil(pts[:, 0].max()) + 1, width)
-    y1 = min(math.ceil(pts[:, 1].max()) + 1, height)
-    if x1 <= x0 or y1 <= y0:
-        return
-    roi_mask = mask_scratch[y0:y1, x0:x1]
-    roi_mask[:] = 0
-    shifted = np.round((pts - [x0, y0]) * _ONE).astype(np.int32)
-    cv2.fillConvexPoly(roi_mask, shifted, 255, cv2.LINE_8, _SHIFT)
-    to_image = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-    warped = cv2.warpPerspective(
-        plane.texture,
-        h_inv @ to_image,
-        (x1 - x0, y1 - y0),
-        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    cv2.copyTo(warped, roi_mask, image[y0:y1, x0:x1])
-
-
 # --- realism -------------------------------------------------------------------------------------------------
 def _frame_rng(seed: int, index: int, t: float) -> np.random.Generator:
     return np.random.default_rng([seed, index, round(t * 1e6) % (1 << 63)])
@@ -381,64 +215,6 @@ def _apply_realism(image: np.ndarray, realism: Realism, rng: np.random.Generator
     return image
 
 
-@dataclass(frozen=True)
-class _Patch:
-    texture: np.ndarray
-    centre: tuple[float, float]
-    amplitude: tuple[float, float]
-    omega: tuple[float, float]
-    phase: tuple[float, float]
-
-    def top_left(self, t: float) -> tuple[int, int]:
-        h, w = self.texture.shape[:2]
-        x = self.centre[0] + self.amplitude[0] * math.sin(self.omega[0] * t + self.phase[0]) - w / 2
-        y = self.centre[1] + self.amplitude[1] * math.sin(self.omega[1] * t + self.phase[1]) - h / 2
-        return round(x), round(y)
-
-
-def _make_patches(scene: str, count: int, seed: int, width: int, height: int) -> list[_Patch]:
-    rng = np.random.default_rng([seed, 0x9A7C])
-    sources = _patch_sources(scene)
-    patches = []
-    for i in range(count):
-        src = sources[i % len(sources)]
-        size = int(rng.integers(48, 96))
-        y = int(rng.integers(0, src.shape[0] - size))
-        x = int(rng.integers(0, src.shape[1] - size))
-        patches.append(
-            _Patch(
-                np.ascontiguousarray(src[y : y + size, x : x + size]),
-                (float(rng.uniform(0.25, 0.75) * width), float(rng.uniform(0.25, 0.75) * height)),
-                (float(rng.uniform(60, 0.3 * width)), float(rng.uniform(40, 0.3 * height))),
-                (float(rng.uniform(0.8, 2.5)), float(rng.uniform(0.8, 2.5))),
-                (float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(0, 2 * math.pi))),
-            )
-        )
-    return patches
-
-
-def _paste_patches(image: np.ndarray, patches: list[_Patch], t: float) -> None:
-    height, width = image.shape[:2]
-    for patch in patches:
-        x, y = patch.top_left(t)
-        ph, pw = patch.texture.shape[:2]
-        xa, ya, xb, yb = max(x, 0), max(y, 0), min(x + pw, width), min(y + ph, height)
-        if xa < xb and ya < yb:
-            image[ya:yb, xa:xb] = patch.texture[ya - y : yb - y, xa - x : xb - x]
-
-
-def _paint_box(texture: np.ndarray, plane: _Plane, corner_a: np.ndarray, corner_b: np.ndarray) -> np.ndarray:
-    """A copy of ``texture`` with a red box between two plane points (painted flat on the plane)."""
-    out = texture.copy()
-    coords = []
-    for corner in (corner_a, corner_b):
-        rel = corner - plane.origin
-        coords.append((float(rel @ plane.e_col) / plane.texel, float(rel @ plane.e_row) / plane.texel))
-    (a0, b0), (a1, b1) = coords
-    cv2.rectangle(out, (int(min(a0, a1)), int(min(b0, b1))), (int(max(a0, a1)), int(max(b0, b1))), _RED_BOX, -1)
-    return out
-
-
 # --- renderers -----------------------------------------------------------------------------------------------
 class _RendererBase:
     scene = ""
@@ -455,7 +231,7 @@ class _RendererBase:
         cam = self.robot.camera
         self.width, self.height = cam.width, cam.height
         self._mask = np.zeros((self.height, self.width), np.uint8)
-        self._patches = _make_patches(self.scene, realism.moving_patches, self.seed, self.width, self.height)
+        self._patches = make_patches(self.scene, realism.moving_patches, self.seed, self.width, self.height)
 
     def _finish(self, image: np.ndarray, t: float) -> np.ndarray:
         rng = _frame_rng(self.seed, self.frames_rendered, t)
@@ -495,19 +271,19 @@ class CrawlRenderer(_RendererBase):
         self.k = self.robot.camera.matrix
         g = geometry
         half = g.wall_width / 2.0
-        wall_tex = _wall_mosaic()
-        self.wall = _Plane.spanning(wall_tex, (g.wall_x, half, g.wall_height), (0, -1, 0), (0, 0, -1), g.wall_width,
+        wall_tex = crawl_wall_mosaic()
+        self.wall = Plane.spanning(wall_tex, (g.wall_x, half, g.wall_height), (0, -1, 0), (0, 0, -1), g.wall_width,
                                     (-1, 0, 0))  # fmt: skip
         if wall_tex.shape[0] * self.wall.texel < g.wall_height - 1e-9:
             raise ValueError("wall texture aspect does not cover wall_height")
-        floor_tex = _floor_tiles()
+        floor_tex = crawl_floor_tiles()
         # The floor texture spans the wall's width; its rows run from the wall line towards the robot.
-        self.floor = _Plane.spanning(floor_tex, (g.wall_x, half, 0.0), (0, -1, 0), (-1, 0, 0), g.wall_width,
+        self.floor = Plane.spanning(floor_tex, (g.wall_x, half, 0.0), (0, -1, 0), (-1, 0, 0), g.wall_width,
                                      (0, 0, 1))  # fmt: skip
         if realism.red_distractor:
-            box = _paint_box(self.wall.texture, self.wall, np.array([g.wall_x, 0.32, 0.16]),
+            box = paint_box(self.wall.texture, self.wall, np.array([g.wall_x, 0.32, 0.16]),
                              np.array([g.wall_x, 0.22, 0.06]))  # fmt: skip
-            self.wall = _Plane(box, self.wall.origin, self.wall.e_col, self.wall.e_row, self.wall.texel,
+            self.wall = Plane(box, self.wall.origin, self.wall.e_col, self.wall.e_row, self.wall.texel,
                                self.wall.normal)  # fmt: skip
         self._anchor: np.ndarray | None = None
         self._anchor_pending = True
@@ -548,9 +324,9 @@ class CrawlRenderer(_RendererBase):
             self._anchor_pending = False
         image = np.empty((self.height, self.width, 3), np.uint8)
         image[:] = _BACKGROUND
-        _draw_plane(image, self._mask, self.wall, self.k, rotation, translation)
-        _draw_plane(image, self._mask, self.floor, self.k, rotation, translation)
-        _paste_patches(image, self._patches, t)
+        draw_plane(image, self._mask, self.wall, self.k, rotation, translation)
+        draw_plane(image, self._mask, self.floor, self.k, rotation, translation)
+        paste_patches(image, self._patches, t)
         image = self._finish(image, t)
         return Frame(image, self.fixation(rotation, translation), {}, (rotation, translation))
 
@@ -564,7 +340,7 @@ class _Item:
 
     depth: float
     order: int
-    draw: Callable[[np.ndarray, int, bool], None]
+    draw: Drawer
     marker: str | None = None
 
 
@@ -606,27 +382,27 @@ class SitRenderer(_RendererBase):
         g = geometry
         half = g.width / 2.0
         back = -0.3
-        table = _Plane.spanning(_table_texture(), (g.table_front, half, g.table_z), (0, -1, 0), (-1, 0, 0), g.width,
+        table = Plane.spanning(sit_table_texture(), (g.table_front, half, g.table_z), (0, -1, 0), (-1, 0, 0), g.width,
                                 (0, 0, 1))  # fmt: skip
-        wall_tex = _sit_wall_texture()
+        wall_tex = sit_wall_texture()
         rows = round(g.wall_height / (g.width / wall_tex.shape[1]))
         if rows > wall_tex.shape[0]:
             raise ValueError("sit wall texture does not cover wall_height")
         # Cropped to the wall's height, so that no wall shows below the table's edge.
-        wall = _Plane.spanning(wall_tex[:rows].copy(), (g.table_front, half, g.table_z + g.wall_height), (0, -1, 0),
+        wall = Plane.spanning(wall_tex[:rows].copy(), (g.table_front, half, g.table_z + g.wall_height), (0, -1, 0),
                                (0, 0, -1), g.width, (-1, 0, 0))  # fmt: skip
         if table.texture.shape[0] * table.texel < g.table_front - back:
             raise ValueError("table texture does not reach back under the robot")
         if realism.red_distractor:
-            box = _paint_box(
+            box = paint_box(
                 table.texture, table, np.array([0.17, -0.15, g.table_z]), np.array([0.12, -0.22, g.table_z])
             )
-            table = _Plane(box, table.origin, table.e_col, table.e_row, table.texel, table.normal)
+            table = Plane(box, table.origin, table.e_col, table.e_row, table.texel, table.normal)
         # The torso does not move while sitting: the background is drawn once.
         background = np.empty((self.height, self.width, 3), np.uint8)
         background[:] = _BACKGROUND
-        _draw_plane(background, self._mask, wall, self.k, self.rotation, self.translation)
-        _draw_plane(background, self._mask, table, self.k, self.rotation, self.translation)
+        draw_plane(background, self._mask, wall, self.k, self.rotation, self.translation)
+        draw_plane(background, self._mask, table, self.k, self.rotation, self.translation)
         self._background = background
         self._full_disc_cache: dict[tuple[int, int, int], int] = {}
 
@@ -664,21 +440,7 @@ class SitRenderer(_RendererBase):
         shade = float(np.clip(0.55 + 0.12 / (0.5 * (a[2] + b[2])), 0.6, 1.3))
         lit = tuple(int(min(255, c * shade)) for c in colour)
 
-        def draw(img: np.ndarray, value, use_colour: bool) -> None:
-            fill = lit if use_colour else value
-            cv2.circle(img, _pt(ua, va), round(ra * _ONE), fill, -1, cv2.LINE_8, _SHIFT)
-            cv2.circle(img, _pt(ub, vb), round(rb * _ONE), fill, -1, cv2.LINE_8, _SHIFT)
-            dx, dy = ub - ua, vb - va
-            length = math.hypot(dx, dy)
-            if length > 1e-6:
-                nx, ny = -dy / length, dx / length
-                quad = np.array(
-                    [[ua + nx * ra, va + ny * ra], [ub + nx * rb, vb + ny * rb],
-                     [ub - nx * rb, vb - ny * rb], [ua - nx * ra, va - ny * ra]]
-                )  # fmt: skip
-                cv2.fillConvexPoly(img, np.round(quad * _ONE).astype(np.int32), fill, cv2.LINE_8, _SHIFT)
-
-        return _Item(0.5 * float(a[2] + b[2]), order, draw)
+        return _Item(0.5 * float(a[2] + b[2]), order, capsule_drawer((ua, va, ra), (ub, vb, rb), lit))
 
     def _marker_geometry(self, hand_cam: np.ndarray) -> tuple[float, float, float] | None:
         if hand_cam[2] < _NEAR:
@@ -706,12 +468,12 @@ class SitRenderer(_RendererBase):
                 discs[colour] = (u, v, r, float(hand[2]))
                 depth = float(hand[2]) if fore is None else min(float(hand[2]), fore.depth)
                 # Drawn just after (in front of) its own forearm.
-                items.append(_Item(depth - 1e-9, order + 2, _disc_drawer(u, v, r, fill, rim), colour))
+                items.append(_Item(depth - 1e-9, order + 2, disc_drawer(u, v, r, fill, rim), colour))
             order += 3
         items.sort(key=lambda i: (-i.depth, i.order))
 
         image = self._background.copy()
-        _paste_patches(image, self._patches, t)
+        paste_patches(image, self._patches, t)
         for item in items:
             item.draw(image, 0, True)
         markers = {colour: self._marker_truth(colour, items, discs.get(colour)) for colour in MARKER_COLOURS}
@@ -749,32 +511,16 @@ class SitRenderer(_RendererBase):
 
     def _full_disc_pixels(self, u: float, v: float, r: float) -> int:
         """Pixel count of the whole disc as drawn (unclipped by the image border)."""
-        key = (round((u % 1.0) * _ONE), round((v % 1.0) * _ONE), round(r * _ONE))
+        key = (round((u % 1.0) * ONE), round((v % 1.0) * ONE), round(r * ONE))
         if key not in self._full_disc_cache:
             side = math.ceil(r) * 2 + 5
             canvas = np.zeros((side, side), np.uint8)
-            cx = side // 2 + key[0] / _ONE
-            cv2.circle(canvas, _pt(cx, side // 2 + key[1] / _ONE), key[2], 255, -1, cv2.LINE_8, _SHIFT)
+            cx = side // 2 + key[0] / ONE
+            cv2.circle(canvas, pixel_point(cx, side // 2 + key[1] / ONE), key[2], 255, -1, cv2.LINE_8, SHIFT)
             if len(self._full_disc_cache) > 4096:
                 self._full_disc_cache.clear()
             self._full_disc_cache[key] = max(int(cv2.countNonZero(canvas)), 1)
         return self._full_disc_cache[key]
-
-
-def _pt(u: float, v: float) -> tuple[int, int]:
-    return round(u * _ONE), round(v * _ONE)
-
-
-def _disc_drawer(u: float, v: float, r: float, fill: tuple[int, int, int], rim: tuple[int, int, int]):
-    centre = _pt(u, v)
-
-    def draw(img: np.ndarray, value, use_colour: bool) -> None:
-        cv2.circle(img, centre, round(r * _ONE), rim if use_colour else value, -1, cv2.LINE_8, _SHIFT)
-        if use_colour:
-            inner = round(r * (1.0 - _RIM_FRACTION) * _ONE)
-            cv2.circle(img, centre, inner, fill, -1, cv2.LINE_8, _SHIFT)
-
-    return draw
 
 
 def make_renderer(scene: str, **kwargs) -> CrawlRenderer | SitRenderer:
