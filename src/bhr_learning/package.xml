@@ -9,8 +9,6 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>bhr_driver</exec_depend>
-  <!-- The babbling simulation renders with bhr_perception (stage 2 does not import it). -->
-  <exec_depend>bhr_perception</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
