@@ -14,7 +14,6 @@ reason. See docs/design.md, "The demo".
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,10 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from bhr_imitation.table3 import Table3File, Table3FileError
 from bhr_learning.learner import read_babbling_data
+from bhr_learning.stage1 import BodySchema, read_body_schema, read_sweep_summary
 from bhr_learning.stage2 import (
     LIMIT_POINT_NAMES,
     LearnedLimits,
@@ -278,33 +277,6 @@ class RunFolder:
             self._cache[key] = load()
         return self._cache[key]
 
-    def _json(self, rel: str, stage: str) -> Any:
-        text = self.read_text(rel, stage)
-        if text is None:
-            return None
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError as exc:
-            self.missing(rel, f"not valid JSON ({exc})")
-            return None
-
-    def _json_dict(self, rel: str, stage: str) -> dict[str, Any] | None:
-        data = self._json(rel, stage)
-        if data is not None and not isinstance(data, dict):
-            self.missing(rel, f"expected a JSON object, found {type(data).__name__}")
-            return None
-        return data
-
-    def _yaml(self, rel: str, stage: str) -> Any:
-        text = self.read_text(rel, stage)
-        if text is None:
-            return None
-        try:
-            return yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            self.missing(rel, f"not valid YAML ({' '.join(str(exc).split())})")
-            return None
-
     def csv_rows(self, rel: str, stage: str) -> list[list[str]] | None:
         """Rows of a CSV file (``#`` comment lines dropped)."""
         text = self.read_text(rel, stage)
@@ -319,17 +291,14 @@ class RunFolder:
 
     # -- each handed-on file, parsed in one place --
     def sweep_summary(self) -> dict[str, Any] | None:
-        """``stage1_sweep/summary.json`` (bhr_learning.stage1.run_sweep), or None when absent or unreadable."""
-        rel = f"{SWEEP}/summary.json"
-        return self._once(rel, lambda: self._json_dict(rel, "1"))
+        """``stage1_sweep/summary.json`` checked by its reader (bhr_learning.stage1.read_sweep_summary), as plain
+        values; None when absent or refused."""
+        summary = self._typed(f"{SWEEP}/summary.json", "1", read_sweep_summary, (ValueError,))
+        return None if summary is None else summary.to_dict()
 
-    def body_schema(self) -> dict[str, Any] | None:
-        """``body_schema.yaml`` (bhr_learning.stage1.write_body_schema), or None when absent or unreadable."""
-        rel = "body_schema.yaml"
-        data = self._once(rel, lambda: self._yaml(rel, "1"))
-        if data is not None and (not isinstance(data, dict) or not isinstance(data.get("body_schema"), dict)):
-            raise SectionError(f"{rel}: expected a mapping with key 'body_schema'")
-        return data
+    def body_schema(self) -> BodySchema | None:
+        """``body_schema.yaml`` (bhr_learning.stage1.read_body_schema), or None when absent or refused."""
+        return self._typed("body_schema.yaml", "1", read_body_schema, (ValueError,))
 
     def babbling_fixations(self) -> tuple[list[tuple[float, float]], int] | None:
         """The fixation points of ``babbling_data.csv`` (its last two columns) and its number of trials."""

@@ -108,10 +108,9 @@ def _body_schema(run: RunFolder, entries, datasets, truth, truth_source) -> Mark
             "No body schema in this run.",
             Verdict("not available", f"{rel}: {run.problems.get(rel, 'absent')}"),
         )
-    schema = data["body_schema"]
-    limbs = _normal_limbs([li.get("motors", []) for li in schema.get("limbs", []) if isinstance(li, dict)])
-    evidence = data.get("evidence") if isinstance(data.get("evidence"), dict) else {}
-    readout = schema.get("readout", "?")
+    limbs = _normal_limbs(data.limbs)
+    evidence = data.evidence
+    readout = data.readout or "?"
     why = (evidence.get("readout") or {}).get("why", "") if isinstance(evidence.get("readout"), dict) else ""
     warnings = evidence.get("warnings") or []
     if limbs is None:

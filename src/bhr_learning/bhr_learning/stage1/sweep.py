@@ -119,7 +119,7 @@ class SweepSummary:
     def from_dict(cls, data: Any, source: str = "summary") -> SweepSummary:
         """The summary from its JSON content; a ValueError names what is missing."""
         if not isinstance(data, dict):
-            raise ValueError(f"{source}: expected a JSON object")
+            raise ValueError(f"{source}: expected a JSON object, found {type(data).__name__}")
         version = data.get("version", SWEEP_SUMMARY_VERSION)
         if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= SWEEP_SUMMARY_VERSION:
             raise ValueError(f"{source}: sweep summary version {version!r}; this code reads 1..{SWEEP_SUMMARY_VERSION}")
