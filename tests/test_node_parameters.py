@@ -58,14 +58,18 @@ def test_config_yaml_matches_declared_defaults(ros_graph, request, executable, n
         needed = {k: run if v == "STAGE2_RUN" else v for k, v in needed.items()}
     config = yaml.safe_load(find_config(f"{executable}.yaml").read_text())[node]["ros__parameters"]
     ros_graph.start(executable, needed)
-    listed = ros_graph.probe.call(ListParameters, f"/{node}/list_parameters", ListParameters.Request(), timeout=30)
+    listed = ros_graph.probe.call(
+        ListParameters, f"/{node}/list_parameters", ListParameters.Request(), timeout=30, resend_s=5.0
+    )
     declared = set(listed.result.names) - BUILTIN
     assert declared == set(config), (
         f"declared but not in the YAML: {declared - set(config)}; "
         f"in the YAML but not declared: {set(config) - declared}"
     )
     names = sorted(declared)
-    got = ros_graph.probe.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names))
+    got = ros_graph.probe.call(
+        GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names), resend_s=5.0
+    )
     values = {n: parameter_value(v) for n, v in zip(names, got.values, strict=True)}
     for name in names:
         expected = needed.get(name, config[name])

@@ -378,18 +378,31 @@ class Probe:
             time.sleep(0.02)
         return pub
 
-    def call(self, srv_type: type, name: str, request: Any, timeout: float = 15.0) -> Any:
-        """Call a service and wait for the response (from the test thread, not a callback)."""
+    def call(
+        self, srv_type: type, name: str, request: Any, timeout: float = 15.0, resend_s: float | None = None
+    ) -> Any:
+        """Call a service and wait for the response (from the test thread, not a callback).
+
+        ``resend_s``: send the request again when no response came within this many seconds, until
+        ``timeout``. Only for requests that may be repeated: right after discovery the server can see the
+        request before it has matched the client's response reader, and Fast DDS then drops the response
+        ("failed to send response (timeout)"), so the first answer of a fresh pair can be lost.
+        """
         client = self.node.create_client(srv_type, name)
         try:
+            deadline = time.monotonic() + timeout
             if not client.wait_for_service(timeout_sec=timeout):
                 raise GraphError(f"service {name} not available within {timeout} s")
-            future = client.call_async(request)
-            done = threading.Event()
-            future.add_done_callback(lambda _f: done.set())
-            if not done.wait(timeout):
-                raise GraphError(f"service {name} did not answer within {timeout} s")
-            return future.result()
+            while True:
+                future = client.call_async(request)
+                done = threading.Event()
+                future.add_done_callback(lambda _f, done=done: done.set())
+                left = deadline - time.monotonic()
+                if done.wait(max(0.0, left if resend_s is None else min(resend_s, left))):
+                    return future.result()
+                client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise GraphError(f"service {name} did not answer within {timeout} s")
         finally:
             self.node.destroy_client(client)
 

@@ -161,13 +161,15 @@ def train_with_learner(graph: NodeGraph, stage: int, bag: Path, run: Path, seed:
     node = graph.start("learner", {"bag": str(bag), "stage": stage, "out": str(run), "seed": seed, **params})
     probe = graph.probe
     relay = ProgressRelay.follow(probe, "learner", LEARNER_MILESTONES, emit, "  learner: ")
-    started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=60)
-    if not started.success:
+    # Resent when the first answer is lost (see Probe.call); the learner is this graph's own, so a resend that
+    # finds "a job is already running" means the first request started it.
+    started = probe.call(Trigger, "/learner/train", Trigger.Request(), timeout=60, resend_s=10.0)
+    if not started.success and not started.message.startswith("a job is already running"):
         raise DemoError(f"learner did not start stage {stage}: {started.message}")
     last = ""
     while True:
         relay.poll()
-        status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=30)
+        status = probe.call(Trigger, "/learner/status", Trigger.Request(), timeout=30, resend_s=5.0)
         if not status.message.startswith("running"):
             break
         if not node.alive():

@@ -95,3 +95,49 @@ def test_collector_waits_with_a_deadline():
         collector.wait(2, timeout=0.2)
     assert time.monotonic() - started < 2
     assert collector.wait(1, timeout=0.1, predicate=lambda m: m == "a") == ["a"]
+
+
+def test_a_call_whose_answer_does_not_come_is_resent(tmp_path):
+    """The first request's answer is held back (as when DDS drops a fresh pair's first response); the resend
+    gets one, and without resending the call fails at its deadline."""
+    import rclpy
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    from bhr_ws.graph import Probe
+
+    lease = DomainLease()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=lease.domain_id)
+    server = Node("slow_server", context=context)
+    seen = []
+    release = threading.Event()
+
+    def answer(_request, response):
+        seen.append(time.monotonic())
+        if len(seen) == 1:
+            release.wait(20.0)  # the first answer comes too late for the caller
+        response.success, response.message = True, f"answer {len(seen)}"
+        return response
+
+    server.create_service(Trigger, "~/ask", answer, callback_group=ReentrantCallbackGroup())
+    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    executor.add_node(server)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    probe = Probe(lease.domain_id)
+    try:
+        got = probe.call(Trigger, "/slow_server/ask", Trigger.Request(), timeout=20.0, resend_s=1.0)
+        assert got.message == "answer 2" and len(seen) == 2
+        with pytest.raises(GraphError, match=r"did not answer within 1\.5 s"):
+            seen.clear()
+            probe.call(Trigger, "/slow_server/ask", Trigger.Request(), timeout=1.5)
+    finally:
+        release.set()
+        probe.close()
+        executor.shutdown(timeout_sec=2.0)
+        server.destroy_node()
+        rclpy.try_shutdown(context=context)
+        lease.release()
