@@ -27,7 +27,7 @@ from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bags.cli import add_bag_parser
 from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser
-from bhr_ws.runs import RUNS_DIR, STAGES, latest_run, new_run_folder
+from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder
 
 
 def _stage(text: str) -> int:

@@ -26,7 +26,7 @@ from bhr_imitation.table3 import Table3File, Table3FileError
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signals
 from bhr_ws.progress import FINAL_LINES_S, ProgressRelay, Say, say
 from bhr_ws.robot import start_robot as start_driver_and_camera
-from bhr_ws.runs import RUNS_DIR, latest_run
+from bhr_ws.run_folders import RUNS_DIR, latest_run
 
 #: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
 #: machine renders and tracks 10 Hz at twice real time (stage 2 measured the same).

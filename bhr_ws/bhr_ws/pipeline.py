@@ -44,7 +44,7 @@ from bhr_ws.imitate import run_imitation
 from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscriptions
 from bhr_ws.report import write_report
 from bhr_ws.robot import start_robot
-from bhr_ws.runs import RUN_FILE, STAGES, RunRecord
+from bhr_ws.run_folders import RUN_FILE, STAGES, RunRecord
 from bhr_ws.sim_world import truth_limbs_from_sim
 from bhr_ws.world_check import CHECK_FILE, check_inverse
 

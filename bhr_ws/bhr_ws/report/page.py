@@ -17,7 +17,7 @@ from typing import Any
 from urllib.parse import quote
 
 from bhr_ws.report.run_folder import REPORT_NAME, SECTION_SOURCES, RunFolder, SectionError, as_float
-from bhr_ws.runs import RunRecord
+from bhr_ws.run_folders import RunRecord
 
 VERDICTS = ("matched", "partly", "not matched", "not available")
 STAGE_NAMES = {

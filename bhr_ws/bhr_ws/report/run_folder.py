@@ -4,7 +4,7 @@
 ``run.json``'s statuses; a file that cannot be read or lacks what a section needs) for the box at the top of the
 page. Each handed-on file is read in ONE method here (:meth:`RunFolder.body_schema`, :meth:`RunFolder.limits`,
 :meth:`RunFolder.dtw`, ...), so the sections never open a file themselves. Where the producer has a typed reader
-the method calls it (``run.json``: :class:`bhr_ws.runs.RunRecord`; ``babbling_data.csv``:
+the method calls it (``run.json``: :class:`bhr_ws.run_folders.RunRecord`; ``babbling_data.csv``:
 :func:`bhr_learning.learner.read_babbling_data`; ``limits.yaml``, ``limit_points.yaml``, ``stage2_summary.json``:
 :mod:`bhr_learning.stage2`'s readers; ``stage2_check.json``: :class:`bhr_ws.world_check.WorldCheck`; ``dtw.json``:
 :class:`bhr_imitation.table3.Table3File`), and a file it refuses is a problem naming the file and the reader's
@@ -34,7 +34,7 @@ from bhr_learning.stage2 import (
     read_limit_points,
     read_limits,
 )
-from bhr_ws.runs import RUN_FILE, RunFileError, RunRecord, StageRecord
+from bhr_ws.run_folders import RUN_FILE, RunFileError, RunRecord, StageRecord
 from bhr_ws.world_check import CheckFileError, WorldCheck
 
 __all__ = ["EXPECTED", "REPORT_NAME", "SECTION_SOURCES", "SWEEP", "DtwTable", "RunFolder", "SectionError"]

@@ -1,12 +1,14 @@
-"""``run.json``: the demo's record of a run, written and read by :class:`bhr_ws.runs.RunRecord`."""
+"""``run.json``: the demo's record of a run, written and read by :class:`bhr_ws.run_folders.RunRecord`."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
-from bhr_ws.runs import RUN_FILE_VERSION, RunFileError, RunRecord
+from bhr_ws import run_folders
+from bhr_ws.run_folders import RUN_FILE_VERSION, RunFileError, RunRecord
 
 
 def start(path, command="bhr demo --quick"):
@@ -60,3 +62,13 @@ def test_reading_names_what_is_wrong(tmp_path):
     assert old.version == 0 and old.seed == 7 and old.stages["1"].status == "done"
     path.write_text(json.dumps({"seed": 7}))
     assert RunRecord.read(path).stages is None
+
+
+def test_no_module_is_named_like_a_workspace_folder():
+    """Run from the repository root, ``bhr_ws`` is also the workspace folder (a namespace portion on sys.path), so a
+    module ``bhr_ws.runs`` was shadowed by the demo's ``bhr_ws/runs/`` folder once a demo had run: keep the names
+    of the package's modules apart from the folders the workspace holds or tools create there."""
+    package = Path(run_folders.__file__).parent
+    workspace_folders = {"runs", "build", "install", "log", "test", "bhr_ws"}
+    modules = {p.stem for p in package.glob("*.py")} | {p.name for p in package.iterdir() if p.is_dir()}
+    assert not modules & workspace_folders
