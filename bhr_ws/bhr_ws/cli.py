@@ -1,19 +1,18 @@
 """The ``bhr`` command: the user's entry point to the robot and the study.
 
-Subcommands:
-
 ``bhr demo``
-    Runs the whole study (stages 1-3) on the simulated robot through the real node graph, faster than real time,
-    and writes a run folder with the bags, the learned files and ``report.html`` (bhr_ws.pipeline).
+    The whole study (stages 1-3) on the simulated robot through the real node graph, faster than real time,
+    into a run folder with the bags, the learned files and ``report.html`` (bhr_ws.pipeline).
 ``bhr imitate FILE...``
     Stage 3 alone: imitates BVH files on the simulated robot with a run's PONNET (bhr_ws.imitate).
 ``bhr ping``
-    Scans a servo bus (real or simulated) and prints every servo that answers, ROS-free: the first
-    thing to run when a real robot is plugged in.
+    Scans a servo bus (real or simulated) and prints every servo that answers, ROS-free.
 ``bhr bag info|play|recover``
-    Inspects, replays and repairs the rosbag2 MCAP bags the recorder writes (bhr_learning.bags.cli).
+    Inspects, replays and repairs the recorder's bags (bhr_learning.bags.cli).
 ``bhr dtw FILE...``
     Prints the DTW matrix between the hand trajectories of BVH files (bhr_imitation.cli).
+
+See docs/design.md, "The demo".
 """
 
 from __future__ import annotations

@@ -1,23 +1,19 @@
 """``bhr demo``: the whole study, stage by stage, through the real node graph, into one run folder.
 
-Each stage starts its own graph of node processes (bhr_ws.graph: an isolated ROS domain on loopback), runs it
-faster than real time under sim time on the simulated robot (``dynamixel_driver port:=sim publish_clock:=true``,
-every other node ``use_sim_time``) or in real time on hardware, and stops it before the next stage starts:
+Each stage starts its own graph of node processes (:mod:`bhr_ws.graph`), on the simulated robot under sim time
+(``dynamixel_driver port:=sim publish_clock:=true``, every other node ``use_sim_time``) or on hardware in
+real time, and stops it before the next:
 
-- stage 1: driver + ``camera scene:=crawl`` + ``egomotion`` + ``recorder`` + ``babbler`` (the independent design,
-  which the body schema needs; in a full run a second session with the study's design, which the study's own
-  readout is scored on) -> ``learner`` node (``~/train``) -> ``body_schema.yaml``; then the study's Figure-34 sweep
-  (ROS-free, in this process) on the recorded sessions -> ``stage1_sweep/``;
+- stage 1: driver + ``camera scene:=crawl`` + ``egomotion`` + ``recorder`` + ``babbler`` (independent design; a
+  full run adds a study-design session) -> ``learner`` ``~/train`` -> ``body_schema.yaml``; the Figure-34 sweep
+  -> ``stage1_sweep/``;
 - stage 2: driver + ``camera scene:=sit`` + ``marker_tracker`` + ``recorder`` + ``explorer`` -> ``limits.yaml``;
-  ``learner`` stage 2 -> PONNET files; then PONNET's inverse drives the same running robot to held-out targets
-  (:mod:`bhr_ws.world_check`) -> ``stage2_check.json``;
-- stage 3: :func:`bhr_ws.imitate.run_imitation` (driver + camera + marker_tracker + recorder + ``imitator``)
-  -> ``dtw.csv``, ``dtw.json``, Figures 35-37.
+  ``learner`` stage 2 -> PONNET files; held-out targets (:mod:`bhr_ws.world_check`) -> ``stage2_check.json``;
+- stage 3: :func:`bhr_ws.imitate.run_imitation` -> ``dtw.csv``, ``dtw.json``, Figures 35-37.
 
-``run.json`` records every stage's status, wall time and headline figures as soon as the stage ends; the report
-(:mod:`bhr_ws.report`) is written at the end whatever happened, so an interrupted or failed run still says what
-finished and what is missing. Ctrl-C (or SIGTERM; ``bhr`` installs both handlers) stops every child by PID (the
-recorder finalises its bag on SIGINT).
+``run.json`` records each stage's status, wall time and headline figures as it ends; the report
+(:mod:`bhr_ws.report`) is written at the end whatever happened. Ctrl-C or SIGTERM stops every child by PID.
+See docs/design.md, "The demo".
 """
 
 from __future__ import annotations

@@ -1,19 +1,16 @@
 """Stage 3 replayed offline on run folders: what-if runs of the imitation without the node graph.
 
 ``python -m bhr_ws.replay RUN [RUN ...] [options]`` plans the imitation from each run folder's stage-2 files
-and demonstrations and runs it with the ``imitator`` node's own runner (:class:`bhr_imitation.runner.ImitationRunner`)
-on a simulated clock: every commanded step's pose is rendered in the simulated sit world
-(:class:`bhr_perception.render.SitRenderer`, noise-free frames), the markers are found with the real tracker
-(:class:`bhr_perception.markers.MarkerTracker`, reset per motion) and the runner samples, rehearses and scores
-the executed trajectories into the Table-3 matrix. It takes about 5 s a folder against about
-25 s for ``bhr demo --stage 3``, so settings can be compared over many folders; the price is that each
-commanded pose counts as reached (no servo dynamics, no camera latency), so the node graph remains the
-measurement of record.
+and demonstrations and runs the ``imitator``'s own runner (:class:`bhr_imitation.runner.ImitationRunner`) on a
+simulated clock: each commanded pose is rendered in the simulated sit world
+(:class:`bhr_perception.render.SitRenderer`, noise-free) and taken as reached, the markers are found by the real
+tracker (:class:`bhr_perception.markers.MarkerTracker`, reset per motion), and the runner rehearses and scores
+into the Table-3 matrix. The node graph remains the measurement of record.
 
 Prints per folder the matrix and each motion's margin (:func:`bhr_imitation.table3.table3_margins`: the
-nearest other entry of its row or column over its diagonal, - 1; Table 3 holds when all are positive), and
-at the end how many folders held. ``--json PATH`` writes everything. Options mirror the imitator's
-parameters (``config/imitator.yaml``).
+nearest other entry of its row or column over its diagonal, - 1; Table 3 holds when all are positive) and
+how many folders held; ``--json PATH`` writes everything. Options mirror ``config/imitator.yaml``.
+See docs/findings.md, "Stage 3: imitation".
 """
 
 from __future__ import annotations

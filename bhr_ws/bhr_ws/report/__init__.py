@@ -1,21 +1,15 @@
 """The run report: one HTML page (``report.html``) beside the PNGs of a ``bhr demo`` run folder.
 
 ``bhr demo`` calls :func:`write_report` when the stages are over (finished, failed or interrupted);
-``python -m bhr_ws.report RUN_DIR`` renders an old run again. The page reads whatever the run folder holds
-(the contract: ``run.json`` with each stage's status, then the files each stage writes; see
-:data:`EXPECTED`) and shows, per stage, every figure and table of the study that was reproduced, each with a
-caption, the study's own number or claim beside ours, and a verdict: ``matched``, ``partly``, ``not matched``
-or ``not available`` (the input is missing), with the reason.
+``python -m bhr_ws.report RUN_DIR`` renders an old run again. Per stage the page shows every reproduced figure
+and table of the study with a caption, the study's number or claim beside ours, and a verdict (``matched``,
+``partly``, ``not matched`` or ``not available``) with its reason. Nothing is silently skipped: a box at the top
+names every stage that did not finish and every expected file (:data:`EXPECTED`) that is absent or unreadable;
+a section whose input is broken becomes a note.
 
-Nothing is silently skipped: a box at the top names every stage that did not finish, every expected file that
-is absent (and why, from ``run.json``'s statuses) and every file that could not be read (malformed JSON, YAML
-or CSV, or content without the keys a section needs). A section whose input is broken is replaced by a note;
-the page is still written.
-
-The rooms: :mod:`~bhr_ws.report.run_folder` reads the folder (every file parsed in one place),
-:mod:`~bhr_ws.report.study` holds the study's numbers, :mod:`~bhr_ws.report.stage1`, ``stage2`` and ``stage3``
-build each stage's sections (their docstrings say how each verdict is reached) and
-:mod:`~bhr_ws.report.page` the HTML. See docs/design.md, "The demo".
+:mod:`~bhr_ws.report.run_folder` reads the folder, :mod:`~bhr_ws.report.study` holds the study's numbers,
+:mod:`~bhr_ws.report.stage1`, ``stage2`` and ``stage3`` build the sections (their docstrings say how each
+verdict is reached), :mod:`~bhr_ws.report.page` the HTML. See docs/design.md, "The demo".
 """
 
 from __future__ import annotations

@@ -5,16 +5,14 @@ How the verdicts are reached (the study's claim -> what this run must show):
 - Body schema: the learned limbs equal the wiring (run.json's ``truth_limbs``, else the sweep's, else the
   packaged simulated world or, on the real robot, the robot description's arms).
 - Figure 14: qualitative (the study gives no number): the fixation point moves more than 2 px.
-- Figure 29: k = 10 and a silhouette within ``SILHOUETTE_TOLERANCE`` of 0.386 (matched); only the score
-  at k = 10 within it (partly). Figure 32: the singular values give k = 10 (matched) or our silhouette's k
-  (partly).
-- Figure 28 / Table 1: SOM's correlation rows do not all pick a same-arm partner (the study: SOM does not
-  find the arms). Figure 33 / Table 2: every LVQS row does (matched), more than chance + 0.1 (partly).
+- Figure 29: k = 10 and a silhouette within ``SILHOUETTE_TOLERANCE`` of 0.386 (matched); only the score at
+  k = 10 within it (partly). Figure 32: the singular values give k = 10 (matched) or our silhouette's k (partly).
+- Figure 28 / Table 1: SOM's rows do not all pick a same-arm partner. Figure 33 / Table 2: every LVQS row
+  does (matched), more than chance + 0.1 (partly).
 - Figure 34: LVQ and LVQS >= 0.9 on every grid and SOM's mean below 0.9 (matched); LVQ/LVQS above chance + 0.1
-  and above SOM (partly); otherwise not matched. The study's own babbling design decides when it was swept
-  (full runs); the other design is named in the reason.
+  and above SOM (partly); else not matched. The study's babbling design decides when it was swept (full runs).
 
-See docs/design.md, "Stage 1".
+See docs/design.md, "Stage 1: babbling to a body schema".
 """
 
 from __future__ import annotations

@@ -1,20 +1,16 @@
 """Serial I/O for the Dynamixel bus on pyserial: one packet out, a fixed-size reply back, before a deadline.
 
-The transport knows nothing about packet contents (see :mod:`bhr_driver.protocol`); it frames by size and
-time only. It accepts anything :func:`serial.serial_for_url` does: a device (``/dev/ttyUSB0``), a pty path,
-``socket://host:port``, ``loop://``, or a registered handler such as the simulator's ``bhrsim://``.
-
-Reply deadline
---------------
-A transaction waits at most::
+The transport frames by size and time only (contents: :mod:`bhr_driver.protocol`). It accepts anything
+:func:`serial.serial_for_url` does: a device (``/dev/ttyUSB0``), a pty path, ``socket://host:port``,
+``loop://``, or a registered handler such as the simulator's ``bhrsim://``. A transaction waits at most::
 
     (len(packet) + reply_len) * 10 / baud    # both packets on the wire, 10 bits per byte (8N1)
     + return_delay_s                         # the servo's programmed return delay
     + adapter_latency_s                      # USB adapter buffering (FTDI latency timer, default 5 ms)
     + reply_margin_s                         # servo processing and scheduling jitter
 
-counted from when the read starts, right after the packet has been handed to the OS. Reads block in
-pyserial (select/poll), never spin.
+counted from when the read starts, right after the packet is handed to the OS. Reads block in pyserial
+(select/poll), never spin. See docs/design.md, "Robot I/O".
 """
 
 from __future__ import annotations

@@ -1,23 +1,16 @@
 """BVH motion capture: parsing, forward kinematics and writing (stage 3, the first step of imitation).
 
-A BVH file describes a skeleton (HIERARCHY: joints with an OFFSET from their parent and a list of
-CHANNELS) and one line of channel values per frame (MOTION). Stage 3 reads the human demonstrations
-with :func:`read_bvh`, runs :func:`forward_kinematics` over all frames at once, and hands the world
-positions of the hands to :mod:`bhr_imitation.hands`. :mod:`bhr_imitation.demos` writes its synthetic
-demonstrations with :func:`format_bvh`.
+Stage 3 reads the human demonstrations with :func:`read_bvh`, runs :func:`forward_kinematics` over all
+frames at once and hands the hands' world positions to :mod:`bhr_imitation.hands`; :mod:`bhr_imitation.demos`
+writes its demonstrations with :func:`format_bvh`. Conventions (checked against bvhio in the tests):
 
-Conventions (checked against bvhio on the real files in the tests):
+- rotation channels apply in the file's order as intrinsic rotations (``Zrotation Xrotation Yrotation``:
+  ``R = Rz @ Rx @ Ry``, column vectors, parent frame), any order or subset, in degrees;
+- position channels set the translation **instead of** the OFFSET, component by component;
+- world transform = parent's world transform times ``[R | t]``; an End Site is ``<parent>_end``;
+- ``scale`` multiplies every length (e.g. 0.01 for centimetre files), not rotations.
 
-- The rotation channels are applied in the order the file lists them, as intrinsic rotations: for
-  ``Zrotation Xrotation Yrotation`` the joint's local rotation is ``R = Rz @ Rx @ Ry`` (column vectors,
-  in the parent frame). Any order and any subset of the three axes is accepted; angles are in degrees.
-- Position channels set the joint's translation from its parent **instead of** the OFFSET (component by
-  component: a joint with only ``Yposition`` keeps the OFFSET's x and z). Some files (the Bandai Namco
-  ones) carry position channels equal to the offsets on every joint; adding both would double them.
-- A joint's world transform is its parent's world transform times ``[R | t]``; an End Site is a fixed
-  point at its OFFSET in its parent's frame, named ``<parent>_end``.
-- ``scale`` multiplies every length (offsets and position channels), e.g. 0.01 for centimetre files
-  so positions come out in metres; rotations are unaffected.
+See docs/design.md, "Imitation building blocks".
 """
 
 from __future__ import annotations

@@ -1,22 +1,13 @@
 """Synthetic human demonstrations of push, pull, lift-left and lift-right, written as BVH (stage 3 input).
 
-The study recorded a human with a 12-camera OptiTrack system; this generator stands in for that actor
-so the imitation pipeline runs without a motion-capture lab. Each demonstration animates a standard
-skeleton (Hips root with 6 channels; Spine, Chest, Neck, Head, clavicles, arms, forearms, hands and legs
-with 3 rotation channels, order ZXY; centimetres, Y up, the actor facing +Z, arms hanging at rest) and
-is written with :func:`bhr_imitation.bvh.format_bvh`, so both this project's parser and bvhio read it.
-
-Motions (hand paths come from shoulder and elbow angles moved along minimum-jerk profiles):
-
-- ``push``: both hands start near the chest, move forward away from the body to arm's length, and back;
-- ``pull``: both hands start forward at arm's length and come toward the body, where they stay;
-- ``lift-left`` / ``lift-right``: that hand rises from the side to above the head and comes back down
-  (like the Bandai Namco raise-up clips); the other arm hangs still.
-
-Natural variation, all drawn from ``numpy.random.default_rng(seed)``: movement duration and onset,
-a hold at the turning point, amplitude of every key angle, a small lag between the two hands, slow
-postural sway of the hips and spine, and smooth joint-angle noise. The same seed gives byte-identical
-text.
+They stand in for the study's motion-capture actor. Each animates a standard skeleton (Hips root with 6
+channels, every other joint 3 rotation channels, order ZXY; centimetres, Y up, facing +Z, arms hanging at
+rest) and is written with :func:`bhr_imitation.bvh.format_bvh`. Hand paths come from shoulder and elbow
+angles along minimum-jerk profiles: ``push`` (chest to arm's length and back), ``pull`` (arm's length to the
+body, staying there), ``lift-left`` / ``lift-right`` (that hand from the side to above the head and back, the
+other still). Variation (duration, onset, hold, amplitudes, a lag between the hands, postural sway, smooth
+joint noise) comes from ``numpy.random.default_rng(seed)``: the same seed gives byte-identical text.
+See docs/design.md, "Imitation building blocks".
 """
 
 from __future__ import annotations

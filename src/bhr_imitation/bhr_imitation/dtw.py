@@ -1,31 +1,17 @@
 """Dynamic time warping scores of imitation (stage 3, the study's Table 3).
 
-The study compares the robot's own observed hand trajectory with the human demonstration by DTW with
-a Euclidean local cost, the accumulated cost normalised by the warping path length K:
+Euclidean local cost, accumulated cost normalised by the warping path length K (steps (1, 0), (0, 1),
+(1, 1) from (0, 0) to (n-1, m-1)): ``score = min_P sum_{(i, j) in P} ||a_i - b_j||_2 / K(P*)``.
+``method="fast"`` uses dtaidistance's C ``dtw_ndim.warping_paths_fast(..., inner_dist="euclidean")`` then
+``dtw.best_path`` (not ``dtw_ndim.warping_path``, which ignores ``inner_dist`` and returns the
+squared-Euclidean path); ``method="reference"`` is plain numpy with the same recurrence and tie-break
+(diagonal, then up, then left), so both give the same K.
 
-    d(a, b) = min over warping paths P of  sum_{(i, j) in P} ||a_i - b_j||_2,     score = d / K(P*)
-
-where a warping path runs from (0, 0) to (n-1, m-1) by steps (1, 0), (0, 1), (1, 1) and P* is the path
-that minimises the sum. Dividing by K keeps scores of sequences of different lengths comparable.
-
-Two implementations sit side by side:
-
-- ``method="fast"``: dtaidistance's C code, ``dtw_ndim.warping_paths_fast(..., inner_dist="euclidean")``
-  for the accumulated cost matrix, then ``dtw.best_path`` for P* and K. (``dtw_ndim.warping_path`` with
-  the C library ignores ``inner_dist`` and returns the squared-Euclidean path; measured here: 139 of 200
-  random pairs get a different path. Do not use it.)
-- ``method="reference"``: plain numpy dynamic programming, the same recurrence and the same tie-break
-  on the way back (diagonal, then up, then left), so both give the same K.
-
-Before comparing, trajectories are normalised per axis (:func:`normalise`, as the study's Figures
-35-37 show them): ``"zscore"`` (subtract the mean, divide by the standard deviation; an axis with no
-spread is only centred), ``"common"`` (subtract each axis's mean, divide every axis by one scale, the
-root mean square of the axes' standard deviations: for axes that share a unit, such as image pixels, so
-an axis that barely moves stays small instead of having its noise raised to unit variance),
-``"minmax"`` (to [0, 1]) or ``"none"``. The statistics come from each series
-alone (``scope="series"``: shape only, amplitude discarded) or from all the series compared together
-(``scope="pooled"``, the default: one scale per axis, so a still hand stays still next to a moving one
-and larger movements still count as larger).
+:func:`normalise` works per axis: ``"zscore"`` (centre, divide by the standard deviation; an axis with no
+spread is only centred), ``"common"`` (centre each axis, divide all by one scale, the RMS of the axes'
+standard deviations: for axes of one unit), ``"minmax"`` (to [0, 1]) or ``"none"``; with statistics from each
+series alone (``scope="series"``) or from all series compared (``scope="pooled"``, the default).
+See docs/design.md, "Imitation building blocks".
 """
 
 from __future__ import annotations

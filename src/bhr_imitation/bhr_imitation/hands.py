@@ -1,40 +1,19 @@
-"""Hand trajectories as the actor sees them (stage 3: from motion capture to the features the robot sees).
+"""Hand trajectories as the actor sees them: motion capture turned into the robot's marker features (stage 3).
 
-The robot watches its own hands through its head camera and describes each by a marker's x, y and size
-(stage 2's PONNET features). This module gives the human demonstration the same description, from the
-actor's own perspective: a camera at the actor's head, looking forward.
+The robot describes each hand by its marker's x, y and size in its head camera (stage 2's PONNET features);
+this module gives the human demonstration the same description from a camera at the actor's head.
+View frame (:func:`view_frames`): origin the eye joint (``Head`` by default); up ``u`` the file's world up
+axis (Y in our BVH files); right ``r`` the actor's right, from the left to the right hip made horizontal (the
+shoulders when there are no hips); forward ``f = u x r``. Per hand, ``p`` its position relative to the eye:
 
-The view frame (computed by :func:`view_frames`):
+- ``x = p . r``, positive to the actor's right (the motion's length units);
+- ``y = p . (cos(t) u + sin(t) f)``, positive up, ``t = view_tilt_deg`` the view's tilt down (only y depends on it);
+- ``size = L / max(|p|, 0.25 L)``, ``L`` the shoulder width in the first frame used: unit-free, growing as the
+  hand comes closer (1.0 at a shoulder width from the eyes, about 0.5 at arm's length).
 
-- origin: the eye joint (``Head`` by default; the camera sits there);
-- up ``u``: the world up axis of the file (Y for the BVH files we meet);
-- right ``r``: the actor's right, taken from the hip joints (the line from the left to the right hip,
-  made horizontal), falling back to the shoulders when a skeleton has no hip joints. The hips turn less
-  than the shoulders when an arm rises, so the view does not swing with the demonstrated motion;
-- forward ``f = u x r``: the viewing direction.
-
-Per hand, with ``p`` the hand's position relative to the eye:
-
-- ``x = p . r``  lateral position, positive to the actor's right (length units of the motion);
-- ``y = p . (cos(t) u + sin(t) f)``  height in the view, positive up: with ``t = view_tilt_deg = 0`` the
-  height relative to the eyes; a view tilted down by ``t`` (a camera looking down at the hands, like the
-  robot's head camera) sees a hand that moves forward also rise in the view (see below);
-- ``size = L / max(|p|, 0.25 L)`` with ``L`` the actor's shoulder width in the first frame used. Like
-  a marker's apparent size (proportional to 1 / distance for a pinhole camera) it grows as the hand
-  comes closer to the eyes; dividing by the shoulder width makes it unit-free and actor-size-free (1.0 at
-  a shoulder width from the eyes, about 0.5 at arm's length). The Euclidean distance is used rather
-  than the depth along ``f`` because hands at the sides of the body have no depth, and the floor at
-  ``0.25 L`` keeps a hand touching the face finite.
-
-Why a tilted view: a camera that looks straight ahead sees a hand pushed forward at chest height only
-shrink, while the robot's head camera, tilted down toward its hands, sees its own hand rise in the image as
-it reaches forward. Retargeting maps the human's x and y onto the robot's image x and y, so for a push to
-stay a visible movement the human's view must look down the way the robot's does. ``view_tilt_deg`` only
-turns the y axis; x and size do not depend on it.
-
-``body_frame="per_frame"`` (default) rebuilds the frame at every frame, like a camera carried by the
-actor; ``"first"`` fixes origin and axes at the first frame used, like a camera left where the actor
-stood. Trajectories are resampled to the robot's control period by linear interpolation.
+``body_frame="per_frame"`` (default) rebuilds the frame every frame (a camera the actor carries); ``"first"``
+fixes it at the first frame used. Trajectories are resampled to the robot's control period (linear).
+See docs/design.md, "Imitation building blocks" and "Stage 3: imitation".
 """
 
 from __future__ import annotations

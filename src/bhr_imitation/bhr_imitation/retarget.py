@@ -1,24 +1,17 @@
 """Retargeting: the human's hand trajectories mapped into the robot's camera view (stage 3).
 
-The study fits a 2-D affine map (6 parameters, least squares) from the human's 8 limit points to the
-robot's 8 limit points found in stage 2, and maps the whole trajectory with it. Here:
+As in the study, an affine map from the human's 8 limit points to the robot's (stage 2's definition,
+:func:`bhr_learning.stage2.limit_points.limit_points`, in the order of :data:`LIMIT_POINT_NAMES`; the human's
+from all demonstrations together):
 
-- **Limit points** (:func:`bhr_learning.stage2.limit_points.limit_points`, stage 2's definition, used
-  for the human too): per hand, the samples where it is leftmost, rightmost, top and bottom in the 2-D
-  view, in the order of :data:`LIMIT_POINT_NAMES`. The human's points should come from all the
-  demonstrations together, as the robot's come from its whole explored workspace: a single lift has
-  one still hand whose four extremes coincide.
-- **Position**: :func:`fit_affine_2d` over the 8 (x, y) pairs; the RMS residual (robot pixels) says how
-  well one affine map explains the correspondence.
-- **Size**: :func:`fit_linear_1d`, ``s_robot = gain * s_human + offset``, over the 8 sizes.
-- **Workspace** (:class:`HandWorkspace`): targets are clamped per hand to the bounding box or the convex
-  hull of the robot's points (x, y) and to the robot's size range, and the clamped samples are counted,
-  so the robot is never asked to reach where it never went.
-- **Smoothing** (:func:`smooth`): moving average or Savitzky-Golay, applied to the human trajectory
-  before mapping (an average of points inside a convex workspace stays inside it).
+- position: :func:`fit_affine_2d` over the 8 (x, y) pairs, with its RMS residual in robot pixels;
+- size: :func:`fit_linear_1d`, ``s_robot = gain * s_human + offset``;
+- workspace (:class:`HandWorkspace`): targets clamped per hand to the box or convex hull of the robot's
+  points and to its size range, clamped samples counted;
+- :func:`smooth` (moving average or Savitzky-Golay) on the human trajectory before mapping.
 
-:func:`plan_imitation` chains these with a pluggable inverse model (PONNET's inverse direction in the
-imitator node): targets per control period in, joint angles out.
+:func:`plan_imitation` chains these with a pluggable inverse model (PONNET's inverse in the imitator):
+targets per control period in, joint angles out. See docs/design.md, "Imitation building blocks".
 """
 
 from __future__ import annotations

@@ -1,27 +1,20 @@
 """Learning data from recorded bags, ROS-free: the matrices the three stages train on.
 
-Bags are read through :mod:`bhr_learning.bags`; every builder returns a :class:`Dataset` of plain numpy
-arrays with column names, and a :class:`DatasetReport` of what was kept, dropped and skipped.
+Each builder reads bags through :mod:`bhr_learning.bags` and returns a :class:`Dataset` (numpy arrays with
+column names) and a :class:`DatasetReport` (what was kept, dropped and skipped):
 
-- :func:`babbling_dataset` (stage 1): one row per babbling step, ``[q1..q6, x, y]`` with a trial id. Steps
-  are a grid at the babbling period from each trial's start; joint angles come from ``joint_states``, the
-  fixation point from ``egomotion/fixation``. Trials start at the messages of ``trial_topic`` (default
-  ``babble/trial``, an integer message such as ``std_msgs/msg/Int32`` whose ``data`` is the trial id,
-  published when the trial starts; its bag time is the start) or at explicit ``trials``.
-- :func:`exploration_dataset` (stage 2): one row per camera frame that saw every marker: joint angles,
-  loads (``joint_states`` effort) and marker features ``[x, y, s]`` per colour (``markers``:
-  visualization_msgs/msg/ImageMarker, ``ns`` = colour, ``position`` = centroid px, ``scale`` = size).
-- :func:`marker_trajectories` (stage 3): the executed marker trajectory per frame, split into segments at
-  the messages of ``segment_topic`` (``std_msgs/msg/String``: the motion's name starts a segment, an empty
-  string ends it).
+- :func:`babbling_dataset` (stage 1): ``[q1..q6, x, y]`` with a trial id, one row per babbling period from each
+  trial's start (``trial_topic``, default ``babble/trial``: an integer message whose ``data`` is the trial id,
+  its bag time the start; or explicit ``trials``), from ``joint_states`` and ``egomotion/fixation``;
+- :func:`exploration_dataset` (stage 2): one row per frame that saw every marker: joint angles, loads
+  (effort) and ``[x, y, s]`` per colour (``markers``: ImageMarker, ``ns`` colour, ``position``, ``scale``);
+- :func:`marker_trajectories` (stage 3): marker trajectories split at ``segment_topic`` (String: a motion's
+  name starts a segment, an empty string ends it).
 
-Alignment of a stream to the row times is an explicit :class:`Alignment`: ``nearest`` (the closest sample
-within ``tolerance_s``), ``linear`` (interpolation between the samples either side, each within
-``tolerance_s``; a sample exactly at the row time is used as is) or ``hold`` (sample-and-hold: the latest
-sample at or before the row time, at most ``tolerance_s`` old). A row without data within tolerance is
-dropped and counted by reason, never filled. Times are header stamps (``time_source="header"``) or bag
-receive times (``"receive"``); topics without a header (trial and segment markers) always use bag time,
-so record with the same clock (``use_sim_time``) as the nodes that stamp the data.
+:class:`Alignment` to the row times: ``nearest``, ``linear`` (both samples around within ``tolerance_s``) or
+``hold`` (latest at or before, at most ``tolerance_s`` old); a row without data is dropped and counted by
+reason, never filled. Times are header stamps (``"header"``) or bag receive times (``"receive"``); headerless
+topics use bag time, so record on the nodes' clock. See docs/design.md, "Experience on disk".
 """
 
 from __future__ import annotations

@@ -1,19 +1,15 @@
 """Training a learning stage from a recorded bag, ROS-free: the work behind the ``learner`` CLI and node.
 
-Stage 1 and stage 2 of the pipeline end here: the bag the recorder wrote during babbling (or exploration)
-goes in, the stage's files come out in a run folder. The command line is :mod:`bhr_learning.learner_cli`,
-the node with its ``~/train`` and ``~/status`` services :mod:`bhr_learning.learner_node`.
+The bag of babbling (or exploration) goes in, the stage's files come out in a run folder; the command line is
+:mod:`bhr_learning.learner_cli`, the node :mod:`bhr_learning.learner_node`.
 
-- :func:`train_stage1`: the stage 1 data matrix from the bag (:func:`bhr_learning.datasets.babbling_dataset`:
-  one row ``[q1..q6, x, y]`` per babbling step, on the trial boundaries of ``babble/trial``; rows of negative
-  trial ids -- the babbler's rests and ramps -- are dropped), then :func:`bhr_learning.stage1.learn_body_schema`.
-  Writes ``body_schema.yaml`` (limbs as lists of motor ids, with the evidence) and ``babbling_data.csv``
-  (the data matrix with its trial ids, so a result can be re-derived without the bag; written and read by
-  :func:`write_babbling_data` / :func:`read_babbling_data`).
+- :func:`train_stage1`: :func:`bhr_learning.datasets.babbling_dataset` (rows of negative trial ids, the
+  babbler's rests and ramps, dropped), then :func:`bhr_learning.stage1.learn_body_schema`; writes
+  ``body_schema.yaml`` and ``babbling_data.csv`` (:func:`write_babbling_data` / :func:`read_babbling_data`).
 - :func:`train_stage2`: :func:`bhr_learning.stage2.learn_stage2` (imported only when used: it pulls in torch).
 
 Each returns a summary with a one-paragraph ``summary`` text; progress goes to a :class:`Progress`.
-See docs/design.md, "Stage 1: babbling to a body schema" and "The demo".
+See docs/design.md, "Stage 1: babbling to a body schema" and "Stage 2: exploration, limits, PONNET".
 """
 
 from __future__ import annotations

@@ -1,23 +1,16 @@
 """The ``learner`` executable: the ROS node that trains a stage from a bag on request, or the command line.
 
-``learner stage1|stage2 ...`` (a subcommand first) is the command line, :mod:`bhr_learning.learner_cli`.
-Without one (``learner --ros-args ...``) it runs the node ``learner``:
+``learner stage1|stage2 ...`` (a subcommand first) is the command line, :mod:`bhr_learning.learner_cli`;
+without one (``learner --ros-args ...``) it runs the node ``learner``:
 
-- ``~/train`` (std_srvs/Trigger) starts a training job from the bag named by parameter ``bag`` for the stage
-  named by ``stage`` (1 or 2) into ``out``, with the other parameters as the CLI options, and answers at
-  once: success = the job started (false, with the reason, when a job is already running or the bag does
-  not exist). The job runs in a worker thread (:class:`bhr_learning.learner.TrainingJob`).
-- ``~/status`` (std_srvs/Trigger) reports the last job: success = it finished and succeeded; the message
-  starts with ``idle``, ``running``, ``succeeded`` or ``failed`` and carries the latest progress line or
-  the result paragraph (or the error).
-- ``~/progress`` (std_msgs/String, latched): the job's milestones (``stage 1: ...``, ``learning: n/m (x %)``,
-  ``epoch N, ...``), each also logged.
+- ``~/train`` (std_srvs/Trigger) starts a job (:class:`bhr_learning.learner.TrainingJob`, a worker thread) on
+  parameter ``bag`` for stage ``stage`` (1 or 2) into ``out`` and answers at once: success = started (false,
+  with the reason, when a job runs or the bag is missing). Parameters are read at each call.
+- ``~/status`` (std_srvs/Trigger): success = the last job succeeded; the message starts with ``idle``,
+  ``running``, ``succeeded`` or ``failed``, then the latest progress line, the result or the error.
+- ``~/progress`` (std_msgs/String, latched): the job's milestones, each also logged.
 
-Why start-and-poll instead of a service that answers when training is done: a Trigger call that takes
-minutes blocks its caller and times out clients, and answering late needs a MultiThreadedExecutor,
-which busy-spins under sim time (docs/design.md). Here every callback returns at once and the
-single-threaded executor keeps parameters and services answering while the worker trains.
-Parameters are read when ``~/train`` is called, so they can be changed between jobs.
+See docs/design.md, "Nodes".
 """
 
 from __future__ import annotations

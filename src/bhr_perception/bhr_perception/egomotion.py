@@ -1,39 +1,16 @@
 """Egomotion of the head camera as a fixation point (stage 1 input; ROS-free).
 
-Stage 1 of the study watches how the head camera's view shifts while the arms babble. Per frame:
-Shi-Tomasi corners (``cv2.goodFeaturesToTrack``) tracked by pyramidal Lucas-Kanade flow
-(``cv2.calcOpticalFlowPyrLK``) from the previous frame, a global motion model fitted to the tracks, and
-the fixation point, which starts at the image centre ``(0, 0)`` and is carried by each frame's motion,
-``f' = A f + b``. The ``egomotion`` node publishes it on ``egomotion/fixation``.
+Per frame: Shi-Tomasi corners detected per grid cell (``grid_cols`` x ``grid_rows``), tracked by pyramidal
+Lucas-Kanade from the previous frame with a forward-backward check (``fb_threshold_px``), a global motion
+model fitted to the tracks (``ransac``, the default: affine RANSAC at 3 px, then again at
+``refine_threshold_px`` over its inliers; ``lstsq``, the study's pseudo-inverse; ``homography``), and the
+fixation point carried by it, ``f' = A f + b``, from ``(0, 0)``. The ``egomotion`` node publishes it on
+``egomotion/fixation``. A frame whose motion cannot be trusted is *skipped and counted*: the fixation stays,
+and the last good frame stays the reference (up to ``max_consecutive_skips`` frames).
 
-What this module adds to the study's recipe, and why (DESIGN.md section 5, measured there and in this
-package's tests):
-
-- Features are *tracked* from frame to frame and checked forward-backward (tracked back to the
-  previous frame; a point whose round trip misses by more than ``fb_threshold_px`` is dropped). Points
-  on independent movers and at occlusion edges fail this test.
-- Features are detected per cell of a grid (``grid_cols`` x ``grid_rows``), so they cover the whole view
-  and a strongly textured mover cannot hold most of them (measured: with whole-frame detection two
-  textured patches moving over a photograph captured the fit and flung the fixation by 300 px).
-  Only the inliers of each frame's fit are tracked on; re-detection fills the cells that ran low.
-- The default estimator is RANSAC (``cv2.estimateAffine2D``, 3 px), followed by a second RANSAC at
-  ``refine_threshold_px`` (0.5 px) over its inliers: a 3 px threshold cannot separate the background
-  from something moving 1-3 px per frame against it, and those tracks bias the fit (measured: 0.4-2 px
-  drift in 100 frames without the second stage, 0.06-0.2 px with it). The study's pseudo-inverse fit
-  over every track, with no forward-backward check either (kept as ``lstsq`` to replicate the study),
-  lets every outlier pull the fit: 50-100 px in 100 frames on the same photographs, 68 px on the
-  static-camera video. Without outliers it is as good as RANSAC. ``homography`` fits a pure head
-  rotation about 10-20x better (a rotating camera moves the image by the homography ``K R K^-1``,
-  not an affine map: the affine fit biases the centre's motion by about ``omega E[x^2] / f``).
-- A frame whose motion cannot be trusted (no texture, too few inliers, a degenerate or non-finite fit)
-  is *skipped and counted*: the fixation stays where it was, never flung by a bad fit. The previous good
-  frame stays the reference for the next one (up to ``max_consecutive_skips`` frames), so a single
-  blank or blurred frame costs no motion at all.
-
-Coordinates: pixel coordinates have their origin at the top-left pixel's centre, x right, y down.
-The fixation point is in pixels relative to the image centre ``(width / 2, height / 2)`` (the camera's
-principal point in ``config/robot.yaml``), so the map fitted in pixel coordinates, ``p' = A p + t``, acts
-on centred coordinates as ``f' = A f + (A c + t - c)``.
+Coordinates: pixels with the origin at the top-left pixel's centre, x right, y down; the fixation point is
+relative to the image centre ``(width / 2, height / 2)``, so a map ``p' = A p + t`` fitted in pixels acts on it
+as ``f' = A f + (A c + t - c)``. See docs/design.md, "Perception".
 """
 
 from __future__ import annotations

@@ -1,39 +1,16 @@
 """Colour-marker tracking: where each hand's marker is in the head camera image (stages 2, 3; ROS-free).
 
-Stage 2 watches a red marker on the right hand and a green one on the left: pixel position and apparent
-size per marker per frame. Per colour: an HSV threshold (red needs two hue ranges, since OpenCV's hue
-wraps at 0/180), a morphological open (drops speckle) and close (fills the marker's highlights), connected
-components (``cv2.connectedComponentsWithStats``), and gates on each blob: area between
-``min_area_px`` and ``max_area_px``, and a round shape: *roundness*, the blob's area over the area of its
-smallest enclosing circle (1 for a disc, 0.5 for a half disc, 0.38 for a 2.3:1 rectangle), at least
-``min_roundness``. DESIGN.md section 5: "the largest blob of the colour" fails whenever the scene has that
-colour, so among the blobs that pass, the one nearest the marker's previous position wins; a candidate
-further than ``max_jump_px`` from it, or whose size differs from the previous size by more than the
-fraction ``max_size_change``, is rejected (a marker passing in front of a box of its colour merges with
-it into one larger blob: lost for those frames rather than reported in the wrong place). A new track
-(first frame, or after a loss) starts only on a convincing marker: the largest blob with roundness at
-least ``start_roundness``, so a box of the marker's colour does not start one, while a marker the other
-arm half hides keeps its track.
+Per colour and frame: HSV boxes (red needs two, OpenCV's hue wraps at 0/180), morphological open and close,
+connected components gated by area (``min_area_px`` .. ``max_area_px``) and *roundness* (blob area over its
+smallest enclosing circle's: 1 for a disc, 0.5 for a half disc; at least ``min_roundness``). The blob nearest
+the previous position wins, unless it jumped more than ``max_jump_px`` or changed size by more than
+``max_size_change``; a new track starts only on the largest blob of roundness ``start_roundness``. Static
+blobs of the marker's colour seen while it is tracked become scenery and are never chosen.
 
-A marker that is not found is **reported lost (None), never guessed**: no prediction, no hold-over of
-the last position; the next frame searches the whole image again.
-
-Known distractors. While a marker is tracked, every other blob of its colour that passes the gates is
-watched; one that stays put (within ``_STATIC_PX`` of where it was first seen, at the same size) for
-``_CONFIRM_FRAMES`` frames is scenery, remembered until it has been unseen for
-``distractor_memory_frames`` frames, and never chosen. Without this a hand that leaves the view hands its
-track to a red box on the table, and nearest-to-previous then holds on to the box when the hand comes
-back. Only static blobs are confirmed, so a moving hand is not taken for scenery. (A distractor seen only
-while its colour's marker is out of view is not known yet.) Where the marker overlaps a distractor the
-two merge into one blob of another size, which is not excluded: the centroid is then biased toward the
-distractor for those frames.
-
-Size is the equivalent diameter of the blob's pixels, ``2 sqrt(area / pi)``, the same definition as the
-simulated camera's ground truth for an unoccluded marker (``2 f R / Z``). When the marker is partly
-hidden (by the arm, or cut by the image border) only its visible pixels count: the area, and so the
-size, shrink (a marker half hidden reads about 0.71 of its diameter) and the centroid moves to the
-centre of the visible part. That is what the camera sees; no attempt is made to complete the disc. A
-marker hidden beyond ``min_area_px`` is lost.
+A marker not found is **lost (None), never guessed**: no prediction, no hold-over; the next frame searches
+the whole image. Size is the equivalent diameter ``2 sqrt(area / pi)`` of the visible pixels (the simulated
+camera's ``2 f R / Z`` when unoccluded): a partly hidden marker reads smaller and its centroid is that of the
+visible part. See docs/design.md, "Perception".
 """
 
 from __future__ import annotations

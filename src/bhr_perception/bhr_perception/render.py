@@ -1,45 +1,19 @@
 """The simulated head camera: renders what the robot sees, with exact ground truth, ROS-free.
 
-The ``camera`` node (``source:=sim``) publishes these frames on ``camera/image_raw``; the egomotion and marker
-tests render them directly. Two scenes (geometry in :mod:`bhr_perception.scene`, photo textures in
-:mod:`bhr_perception.textures`, planes, patches and shapes drawn by :mod:`bhr_perception.drawing`):
+The ``camera`` node (``source:=sim``) publishes these frames; the egomotion and marker tests render them
+directly. Geometry comes from :mod:`bhr_perception.scene`, textures from :mod:`bhr_perception.textures`,
+shapes from :mod:`bhr_perception.drawing`. ``crawl`` (stage 1): a textured floor and photo-papered wall; the
+truth is the fixation point (where the world point at the image centre at the last reset projects now,
+relative to the image centre). ``sit`` (stages 2, 3): arms as capsules over a table, drawn far to near, and a
+marker disc per hand; the truth per marker is the centroid of its visible pixels, its apparent diameter
+``2 f R / Z`` (``R = robot hand_marker_radius``) and its visible fraction.
 
-``crawl`` (stage 1)
-    The robot on hands and knees on a brick / gravel floor facing a wall papered with real photographs
-    (scikit-image's astronaut, coffee, rocket, chelsea, camera, grass). Planes are drawn by
-    ``cv2.warpPerspective`` of their textures with the plane -> image homography, clipped to each plane's
-    visible convex polygon (front side, texture bounds; the floor ends at the wall line). The truth is the
-    fixation point: where the world point that was at the image centre at the last reset projects now,
-    relative to the image centre, computed from the geometry (not estimated).
-``sit`` (stages 2, 3)
-    The robot sitting with its arms in front of the camera over a table (tinted brick) and a wall (the
-    rocket photograph, chosen because it holds no saturated red or green). Upper arms and forearms are
-    capsules projected from the arm FK (width shrinking with depth); each hand carries a marker disc of
-    radius ``f R / Z`` (``R = robot hand_marker_radius``) at the projected hand centre. Items are drawn far
-    to near, so a nearer arm or marker occludes a farther one; a hand's own forearm never hides its marker
-    (the marker is a ball at the tip of the hand). The truth per marker is the centroid of its visible
-    pixels, its apparent diameter ``2 f R / Z`` and its visible fraction (occlusion and the image border).
-
-Marker colours (RGB; for the marker tracker's HSV ranges):
-
-======  ========================  ==============  =====================================================
-marker  hand                      fill (centre)   rim (outer 28 % of the radius)
-======  ========================  ==============  =====================================================
-red     right                     (255, 28, 28)   (200, 18, 18)
-green   left                      (28, 210, 28)   (18, 160, 18)
-======  ========================  ==============  =====================================================
-
-In OpenCV HSV (H 0..180) that is red H 0, S 227-232, V 200-255 and green H 60, S 220-227, V 160-210. With
-every realism knob on at moderate values (noise 6, blur 1.5, flicker 0.2, JPEG 60) the discs stay inside
-red ``H <= 10 or H >= 170, S >= 120, V >= 80`` and green ``45 <= H <= 75, S >= 110, V >= 60``; the sit
-background has no pixel in those ranges. The red distractor (``Realism.red_distractor``) is a flat box of
-the same red on the table (sit) or the wall (crawl); it is scenery, never in the truth.
-
-Realism knobs (:class:`Realism`, all off by default) are applied to the finished image in the order of a
-camera: blur (optics), flicker (exposure gain), noise (sensor), JPEG (transport); they never change the
-truth. Random draws of frame ``n`` (the n-th ``render`` call of a renderer) come from
-``numpy.random.default_rng([seed, n, round(t * 1e6)])``: the same seed and the same sequence of calls give
-identical images. See docs/design.md, "Perception".
+Markers (RGB fill / rim, the rim the outer 28 % of the radius): red on the right hand (255, 28, 28) /
+(200, 18, 18), green on the left (28, 210, 28) / (18, 160, 18). The tracker's HSV ranges (OpenCV, H 0..180):
+red ``H <= 10 or H >= 170, S >= 120, V >= 80``, green ``45 <= H <= 75, S >= 110, V >= 60``.
+Realism knobs (:class:`Realism`, off by default: blur, flicker, noise, JPEG, in a camera's order) never change
+the truth; frame ``n`` draws from ``numpy.random.default_rng([seed, n, round(t * 1e6)])``, so the same seed
+and calls give identical images. See docs/design.md, "Perception".
 """
 
 from __future__ import annotations

@@ -3,47 +3,18 @@
 Pure functions of the robot description and the physical joint angles, ROS-free; :mod:`bhr_perception.render`
 draws what they place. World frame: x forward, y left, z up, metres, the floor at z = 0.
 
-Crawl kinematics (stage 1)
---------------------------
-The robot is on hands and knees. The knees are fixed on the floor, so the hip centre is a fixed point
-``(0, 0, hip_height)``; the torso is a rigid body pivoting about it (three rotations, no translation) with the
-shoulder centre ``torso_length`` ahead of the hip along the torso's x axis. Each hand is planted on the floor.
+Crawl: the knees are fixed, so the torso pivots about the hip centre ``(0, 0, hip_height)``, the shoulder centre
+``torso_length`` ahead; both hands are planted. With ``h`` each shoulder's support height (the vertical extent
+of the hand's offset, arm FK rotated by roll and pitch), solved by :data:`_ITERATIONS` fixed-point rounds:
+``pitch = -asin((mean(h) - hip_height) / torso_length)`` (negative = nose up) and
+``roll = atan2(h_left - h_right, shoulder width)`` (positive = right side down). Yaw is the fraction
+``hand_grip`` of the least-slip yaw ``-(w (df_R - df_L) + T (dl_R + dl_L)) / (2 w^2 + 2 T^2)`` (``df``, ``dl``:
+change from the zero pose of each hand's forward and lateral offset in the torso frame; ``w`` half the
+shoulder width, ``T`` the torso length). Positive pitch, roll or elbow of the right arm shift the view right
+(fixation x > 0); the left arm's mirror them.
 
-1. Arm FK (:meth:`RobotDescription.arm_points`) gives each hand's offset ``v`` from its shoulder in the torso
-   frame. Rotated by the torso's roll and pitch, its vertical extent is the shoulder's support height
-   ``h = -(R_y(pitch) R_x(roll) v)_z``.
-2. Pitch from the mean shoulder height against the hip height: ``pitch = -asin((mean(h) - hip_height) /
-   torso_length)`` (negative = nose up: a Bioloid kneeling has its hips lower than its straight arms are long,
-   about 17 degrees nose up at the zero pose, so the head camera, tilted 25 degrees down, looks at the wall
-   ahead). Roll from the height difference: ``roll = atan2(h_left - h_right, shoulder width)`` (positive =
-   right side down). Both depend on the torso orientation through step 1; a fixed-point iteration
-   (:data:`_ITERATIONS` rounds, contraction about 0.4 per round) solves them.
-3. Yaw from the hands' horizontal displacement: a planted hand whose offset from its shoulder changes pushes
-   that shoulder the opposite way. The yaw that would leave the hands slipping least (least squares over both
-   hands, pivot at the hip) is ``-(w (df_R - df_L) + T (dl_R + dl_L)) / (2 w^2 + 2 T^2)``, where ``df`` and
-   ``dl`` are the changes (from the zero pose, torso frame) of each hand's forward and lateral offsets, ``w``
-   half the shoulder width and ``T`` the torso length. Only the fraction ``hand_grip`` of it happens: the
-   Bioloid's plastic hands mostly slide on the floor.
-
-What the camera then sees: every joint moves the view; positive shoulder pitch (reach forward), shoulder
-roll (abduct) and elbow (flex) of the right arm lower the right shoulder or push the torso left and shift
-the view to the right (fixation x > 0), the left arm's mirror them, and both arms' pitch and elbow move
-it up (the torso pitches down). The roll, seen through the 25 degree camera tilt, is what separates the
-arms. Fixation shift (x, y) in px for +0.2 rad / -0.2 rad from the zero pose (``test_render_crawl``)::
-
-    r_shoulder_pitch  (+9.4, -22.8) / (-6.2, +11.6)     l_shoulder_pitch  (-9.4, -22.8) / (+6.2, +11.6)
-    r_shoulder_roll   (+9.0,  -4.7) / (-1.2,  -7.1)     l_shoulder_roll   (-9.0,  -4.7) / (+1.2,  -7.1)
-    r_elbow           (+5.7, -11.8) / (-2.9,  +6.0)     l_elbow           (-5.7, -11.8) / (+2.9,  +6.0)
-
-The response is not linear over large angles (heights go with the cosine of the arm's angle to the
-vertical; the shoulder roll acts mostly through the yaw, its height effect is even in the angle).
-
-Sit scene (stages 2, 3)
------------------------
-The robot sits still (the torso frame is the world frame) with its arms in front of it. The head camera is
-mounted higher and further back than ``robot.yaml``'s crawl mount (:class:`SitGeometry`), so that the hands
-sweep most of the image across the joint ranges (measured: about 85 % of uniformly random poses put a hand
-in view, marker diameters 30-70 px, larger as a hand comes closer).
+Sit: the robot sits still (torso frame = world frame); the camera is mounted as :class:`SitGeometry` says.
+See docs/design.md, "Perception" (the views' figures: docs/findings.md, "Perception").
 """
 
 from __future__ import annotations

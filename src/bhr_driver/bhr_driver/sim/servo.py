@@ -1,30 +1,20 @@
 """One simulated Dynamixel AX-12A: Protocol 1.0 instruction semantics and motion over its control table.
 
-Written from the AX-12A e-Manual (Protocol 1.0) and deliberately independent of the driver's codec
-(``bhr_driver.protocol`` / ``bhr_driver.ax12``), so that the two check each other on the wire; the register
-map, codes and units are in :mod:`bhr_driver.sim.control_table`. See docs/design.md, "Simulation and time".
+Written from the AX-12A e-Manual, independent of the driver's codec (``bhr_driver.protocol`` /
+``bhr_driver.ax12``); the register map, codes and units are in :mod:`bhr_driver.sim.control_table`.
+Motion model, all time from the caller in simulated seconds (no sleeps):
 
-Motion model (all time from the caller, in simulated seconds; no sleeps):
+* joint mode, torque on: the position follows the goal as a first-order lag ``tau``, speed clipped to the
+  moving speed (0 = none) and the no-load speed; wheel mode (both angle limits 0): speed from the moving
+  speed register (bit 10 = CW); never past the joint's mechanical stops (through the mounting) or 0..1023;
+* load (0..1023 = fraction of maximum torque, bit 10 = CW): ``free_load_fraction * 1023 * |v| / v_no_load``
+  moving; ``torque_limit * clip((|e| - margin) / slope, 0, 1)`` pushing into a stop (``e`` the goal error);
+  0 holding, limp or with torque off (no gravity);
+* overload: ``overload_trip_s`` at maximum load sets the overload bit; with alarm shutdown bit 5 the torque
+  limit drops to 0 and the bit stays until it is rewritten, otherwise it clears when the push ends;
+* temperature and voltage are configured constants; their alarm bits follow the control table's limits.
 
-* Joint mode (CW or CCW angle limit non-zero), torque enabled and torque limit > 0: the position
-  follows the goal through a first-order lag of time constant ``tau`` (``dp/dt = (goal - p) / tau``),
-  with the speed clipped to the commanded moving speed (0 = no speed control) and to the no-load speed.
-* Wheel mode (both angle limits 0): the speed follows the moving speed register (bit 10 = CW) capped by
-  the no-load speed; the goal position is ignored.
-* The position can never pass the mechanical stops of the physical joint (converted to ticks through
-  the mounting) nor the 0..1023 range of the potentiometer.
-* Load (present load magnitude 0..1023 = fraction of the maximum torque, bit 10 = CW):
-  free motion: ``free_load_fraction * 1023 * |v| / v_no_load`` in the direction of motion;
-  pushing into a stop: the position controller's output, ``torque_limit * clip((|e| - margin) / slope,
-  0, 1)`` with ``e`` the goal error, in the direction of ``e`` (so a goal well beyond the stop gives the
-  full torque limit, 1023 by default). Holding at the goal gives 0. Torque off or torque limit 0: limp,
-  the joint holds still (there is no gravity in this model) and the load is 0.
-* Overload: after ``overload_trip_s`` at maximum load (output saturated at the torque limit while
-  blocked) the overload bit is set in every status; if alarm shutdown bit 5 is set the torque limit
-  (address 34) drops to 0 and the bit stays set until the torque limit is rewritten. Without the
-  shutdown bit the overload bit clears as soon as the servo stops pushing at maximum load.
-* Temperature and voltage are constants from the configuration (no thermal model); their alarm bits
-  follow the limits in the control table.
+See docs/design.md, "Deliberate pairs" and "Simulation and time".
 """
 
 from __future__ import annotations

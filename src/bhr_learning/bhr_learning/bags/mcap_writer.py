@@ -1,20 +1,16 @@
 """MCAP files written so that a crash loses at most the last chunk.
 
 The storage layer under :mod:`bhr_learning.bags.writer` (which adds the rosbag2 directory, metadata.yaml and
-the ROS types). Why not the ``rosbags`` MCAP writer: it closes a chunk only at a fixed 1 MiB, never flushes
-its buffered file, leaves every CRC at 0 and writes one file per bag (docs/design.md, "Experience on disk").
-This writer follows the MCAP specification (https://mcap.dev/spec) directly:
+the ROS types), written from the MCAP specification (https://mcap.dev/spec):
 
-- schema and channel records go into the data section as soon as a topic is added, outside chunks, so a
-  scan of a cut-off file always knows every channel that has messages;
-- messages collect in an in-memory chunk that is written (one unbuffered ``write`` per part, optionally
-  ``fsync``'ed) when it reaches ``chunk_size`` bytes or has been open ``chunk_period_s`` seconds, each with
-  its CRC-32 and message index records; so what is on disk is always whole, checksummed chunks plus at
-  most one partly written one;
-- :meth:`McapWriter.finish` writes the summary (schemas, channels, statistics, chunk and metadata indexes,
-  summary offsets) and a footer with the summary CRC; the data section CRC is kept as well.
+- schema and channel records go into the data section, outside chunks, as soon as a topic is added;
+- messages collect in a chunk written (unbuffered, optionally ``fsync``'ed) at ``chunk_size`` bytes or after
+  ``chunk_period_s``, with its CRC-32 and message indexes: on disk are whole chunks plus at most one partial;
+- :meth:`McapWriter.finish` writes the summary, summary offsets and a footer with the summary CRC; the data
+  section CRC is kept too.
 
 :func:`bhr_learning.bags.mcap_scan.scan_mcap` reads such a file back after a crash.
+See docs/design.md, "Experience on disk".
 """
 
 from __future__ import annotations

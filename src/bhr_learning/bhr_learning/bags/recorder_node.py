@@ -1,21 +1,13 @@
 """The ``recorder`` node: the robot's experience, topic by topic, into a rosbag2 MCAP bag.
 
-Every stage learns from bags this node writes. It subscribes RAW (serialized) to the topics it is told
-(or every topic it discovers), so recording never deserializes a message; each message is written with
-its receive time on the node clock (sim time under ``use_sim_time``) as the bag timestamp, and header
-stamps stay untouched inside the serialized bytes. Subscriptions use the QoS every publisher on the topic
-can serve (reliable only if all publishers are; transient-local only if all are), like rosbag2.
-
-Writing happens in a writer thread behind a bounded queue (:class:`~bhr_learning.bags.writer.ThreadedBagWriter`),
-so a 30 Hz image stream never blocks the executor; a message that would overflow the queue is dropped
-and counted, and the counts are logged at the end and stored in the bag's ``custom_data``. A recorder
-killed by SIGKILL or a power loss loses at most the last chunk (``bhr bag recover`` rebuilds the index);
-on SIGINT/SIGTERM the bag is finalised. The output path is checked at start (a bad one fails naming
-``output``); the bag directory is created when the first topic to record appears, so a recorder that
-never sees one leaves nothing behind. Parameters: :class:`~bhr_learning.bags.recording.RecorderParams`.
-
-Single-threaded executor (run_node's default): callbacks only copy bytes into the queue, and rclpy's
-MultiThreadedExecutor busy-spins under sim time (docs/design.md).
+It subscribes RAW to the topics it is told (or every topic it discovers), with the QoS every publisher can
+serve, and writes each message with its receive time on the node clock (sim time under ``use_sim_time``) as
+the bag timestamp; header stamps stay inside the serialized bytes. A writer thread behind a bounded queue
+(:class:`~bhr_learning.bags.writer.ThreadedBagWriter`) writes; a message that would overflow it is dropped
+and counted (logged at the end, stored in the bag's ``custom_data``). A killed recorder loses at most the
+last chunk (``bhr bag recover`` rebuilds the index); SIGINT/SIGTERM finalise the bag. A bad output path
+fails at start naming ``output``; the bag directory appears with the first topic to record.
+Parameters: :class:`~bhr_learning.bags.recording.RecorderParams`. See docs/design.md, "Experience on disk".
 """
 
 from __future__ import annotations

@@ -1,28 +1,22 @@
 """Stage 1 readouts: from trained networks or babbling data to a body schema (which motors form which limb).
 
-Nothing here knows the wiring: motor ids are labels of the joint columns. Only the scoring functions
-(:func:`study_score`, :func:`score_against_truth`) take a truth map, for reporting.
+Nothing here knows the wiring: motor ids label the joint columns; only :func:`study_score` and
+:func:`score_against_truth` take a truth map, for reporting. Readouts (``READOUTS``):
 
-Readouts (``READOUTS``)
------------------------
 ``study``
-    The study's: the 6 x 6 correlation matrix of the trained weight vectors' joint columns
-    (:func:`weight_correlation`); in each row, the column of highest correlation besides the diagonal
-    must be a motor of the same arm (:func:`best_partners`). A run scores the fraction of rows that pass
-    (:func:`study_score`). Limbs are the connected groups of the best-partner graph
-    (:func:`limbs_from_best_partners`).
+    The 6 x 6 correlation of the trained weights' joint columns (:func:`weight_correlation`); a row passes
+    when its best partner is a motor of the same arm (:func:`best_partners`, :func:`study_score`); limbs are
+    the groups of the best-partner graph (:func:`limbs_from_best_partners`).
 ``effects``
-    Each joint's effect on the view: the least-squares map from joint velocity to fixation velocity within
-    trials (:func:`regression_effects`; or the same map read from a trained network's prototypes,
-    :func:`network_effects`), one 2-vector (or 3 with the image rotation) per joint, compared by signed
-    cosine (:func:`cosine_similarity`) and grouped by average linkage (:func:`group_limbs`). It relies on a
-    consistent sign convention: joints of one arm moving "positive" push the view the same way.
+    Each joint's linear effect on the view (:func:`regression_effects`, or from a network's prototypes,
+    :func:`network_effects`), compared by signed cosine and grouped by average linkage (:func:`group_limbs`);
+    assumes joints of one arm moving "positive" push the view the same way.
 ``curvature``
-    Sign-free: a quadratic model of the view in the joint angles (:func:`quadratic_effects`); each joint's
-    second-order effect (its curvature vector) points along its limb's support-height direction and does
-    not change when a servo is mounted mirrored (``q -> -q``); compared by signed cosine and grouped as
-    above. Needs babbling that separates the joints' squares (``independent``): in the study's design every
-    ``q_j^2`` is the same waveform, and :attr:`QuadraticEffects.curvature_identifiable` says so.
+    Each joint's second-order effect (:func:`quadratic_effects`), sign-free under a mirrored servo, grouped
+    as above; identifiable only from babbling that separates the joints' squares (``independent``), which
+    :attr:`QuadraticEffects.curvature_identifiable` reports.
+
+See docs/design.md, "Stage 1: babbling to a body schema".
 """
 
 from __future__ import annotations

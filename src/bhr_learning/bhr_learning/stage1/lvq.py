@@ -1,26 +1,18 @@
 """Learning vector quantisation (LVQ1) for stage 1: joint-angle prototypes labelled by fixation classes.
 
-The study trains LVQ networks on the joint columns of the babbling data, with the k-means classes of the
-fixation points as targets (LVQ: k drawn at random in 5..15; LVQS: the k of the best silhouette), then reads
-the arms from the correlation of the trained prototypes' joint columns, as for the SOM
-(:mod:`bhr_learning.stage1.body_schema`). A "grid" of ``rows x cols`` is just the number of prototypes here.
+The study trains LVQ on the babbling data's joint columns with the k-means classes of the fixation points
+as targets (LVQ: k random in 5..15; LVQS: the best silhouette's k) and reads the arms from the prototypes'
+joint columns as for the SOM (:mod:`bhr_learning.stage1.body_schema`). A "grid" ``rows x cols`` is only the
+number of prototypes. LVQ1: the nearest prototype moves towards a sample of its class and away otherwise,
+``w_c += +/- rate (x - w_c)``, constant rate, a fresh sample order each epoch; prototypes are shared among the
+classes in proportion to their sizes (at least one each, largest remainders, as MATLAB ``lvqnet``) and start
+at random samples of their class.
 
-LVQ1 (Kohonen): for each sample ``x`` with class ``y``, the nearest prototype ``w_c`` moves towards ``x`` if
-its class is ``y`` and away otherwise, ``w_c += +/- rate (x - w_c)``; the rate is constant (the study: 0.01,
-MATLAB ``lvqnet``'s default) and the samples come in a fresh random order every epoch. Prototypes are shared
-among the classes in proportion to the class sizes (at least one each, largest remainders), as ``lvqnet``
-does, and start at random samples of their class.
-
-LVQ1 is not stable when the classes overlap in the input space: most samples then push their nearest
-prototype away (it has another class) and few pull, so the whole codebook expands geometrically, by about
-``(1 + rate)`` per net push. The stage 1 targets are classes of the *fixation point*, which overlap heavily in
-*joint* space, and measured here a share of the study's LVQ networks (random k in 5..15, 25 prototypes,
-100 epochs) grow past :data:`DIVERGED_FACTOR` times the data's radius or overflow. Such networks are flagged
-(:attr:`LVQResult.diverged`), never silently repaired: the sweep reports how many there were.
-
-:func:`train_lvq1` trains a set of restarts in one call, one sample step for all of them at a time (arrays
-``(restarts, prototypes, d)``); :func:`lvq1_reference` is the plain per-sample loop of one network, the
-reference the fast path is tested against.
+LVQ1 diverges when the classes overlap in joint space, as fixation classes do: a network that grows past
+:data:`DIVERGED_FACTOR` times the data's radius or overflows is flagged (:attr:`LVQResult.diverged`), never
+repaired. :func:`train_lvq1` trains a set of restarts at once (``(restarts, prototypes, d)``);
+:func:`lvq1_reference` is the plain per-sample loop the fast path is tested against.
+See docs/design.md, "Stage 1: babbling to a body schema".
 """
 
 from __future__ import annotations

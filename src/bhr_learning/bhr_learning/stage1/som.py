@@ -1,26 +1,20 @@
 """Self-organising maps for stage 1: a rectangular Kohonen map trained on the babbling rows ``[q, x, y]``.
 
-The study trains a SOM on all eight columns of the babbling data and reads the arms from the correlation of
-the trained weight vectors' joint columns (:mod:`bhr_learning.stage1.body_schema`). Its sweep needs 50 restarts per
-grid, so :func:`train_som` trains a set of restarts in one call: arrays of shape ``(restarts, units, d)``,
-one independent map per restart (its own initialisation and sample order), the same maps as training them
-one by one (tested).
-
-Two training rules (``ALGORITHMS``):
+The study reads the arms from the correlation of a trained SOM's joint columns
+(:mod:`bhr_learning.stage1.body_schema`) over 50 restarts per grid, so :func:`train_som` trains a set of
+restarts in one call (arrays ``(restarts, units, d)``), each an independent map (own initialisation and
+sample order), the same maps as trained one by one (tested). Training rules (``ALGORITHMS``):
 
 ``batch`` (default)
-    Kohonen's batch map: each epoch assigns every sample to its best-matching unit, then sets every unit to
-    the neighbourhood-weighted mean of the samples, ``w_u = sum_n h(u, c_n) x_n / sum_n h(u, c_n)``, with a
-    Gaussian neighbourhood whose width decays from ``sigma_start`` to ``sigma_end``. No learning rate. This
-    is how MATLAB's ``selforgmap`` trains (``trainbu``), which the study's settings (grids, epochs, the LVQ's
-    rate 0.01 = ``lvqnet``'s default) suggest it used. One epoch is a few matrix products, so 50 restarts
-    of a 30 x 30 map cost seconds.
+    Kohonen's batch map: per epoch every sample goes to its best-matching unit, then every unit becomes the
+    neighbourhood-weighted mean ``w_u = sum_n h(u, c_n) x_n / sum_n h(u, c_n)``, Gaussian width decaying from
+    ``sigma_start`` to ``sigma_end``; no learning rate.
 ``online``
-    The incremental rule (MiniSom's): per sample, ``w_u += lr(t) h(u, c; sigma(t)) (x - w_u)``, samples in
-    a fresh random order each epoch, rate and width decaying exponentially from their start to their end
-    value over the whole run. Restarts are batched per step; kept as the reference rule.
+    MiniSom's incremental rule, ``w_u += lr(t) h(u, c; sigma(t)) (x - w_u)``, a fresh sample order each epoch,
+    rate and width decaying exponentially; kept as the reference rule.
 
-Both use a rectangular grid with unit spacing; grid distances are Euclidean.
+Both use a rectangular grid with unit spacing and Euclidean grid distances.
+See docs/design.md, "Stage 1: babbling to a body schema".
 """
 
 from __future__ import annotations
