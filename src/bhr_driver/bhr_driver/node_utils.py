@@ -10,8 +10,9 @@ from __future__ import annotations
 import dataclasses
 import signal
 import sys
+import time
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -39,6 +40,7 @@ __all__ = [
     "StartupError",
     "declare_parameters",
     "descriptor",
+    "finish",
     "run_node",
     "steady_timer",
 ]
@@ -165,6 +167,35 @@ class ProgressReporter:
         self._pub.publish(String(data=text))
 
 
+def _progress_publishers(node: Node) -> list[Any]:
+    return [reporter._pub for reporter in _REPORTERS if reporter._node is node]
+
+
+def finish(node: Node, publishers: Sequence[Any] = (), timeout_s: float = 5.0) -> None:
+    """End a node that has done its work once its last messages have arrived.
+
+    Shuts the node's context down (so :func:`run_node`'s spin returns and the process exits 0) as soon as every
+    subscriber has acknowledged what ``publishers`` and the node's ``~/progress`` carried, or after
+    ``timeout_s`` wall seconds with a warning naming the topics still unacknowledged. It polls on a steady
+    timer and never blocks a callback; a node that exited right after its last publish lost that message.
+    """
+    pubs = [*publishers, *_progress_publishers(node)]
+    deadline = time.monotonic() + timeout_s
+
+    def poll() -> None:
+        waiting = [pub.topic_name for pub in pubs if not pub.wait_for_all_acked(Duration(seconds=0))]
+        if waiting and time.monotonic() < deadline:
+            return
+        timer.cancel()
+        if waiting:
+            node.get_logger().warning(
+                f"{', '.join(waiting)} not acknowledged by every subscriber within {timeout_s:g} s"
+            )
+        rclpy.try_shutdown(context=node.context)
+
+    timer = steady_timer(node, 0.05, poll)
+
+
 def _descriptor_of(spec: ParamSpec) -> ParameterDescriptor:
     info = spec.info
     text = info.description
@@ -275,7 +306,7 @@ def run_node(
             if cleanup is not None:
                 cleanup(node)
             for reporter in [r for r in _REPORTERS if r._node is node]:
-                reporter.flush()
+                reporter.flush()  # interrupted: what was said so far still reaches the launcher
             node.destroy_node()
         rclpy.try_shutdown()
     if failed:

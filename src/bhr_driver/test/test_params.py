@@ -21,6 +21,7 @@ from bhr_driver.node_utils import (
     ProgressReporter,
     StartupError,
     declare_parameters,
+    finish,
 )
 from bhr_driver.params import check_value, param, param_specs
 from bhr_ws.graph import DomainLease
@@ -189,3 +190,37 @@ def test_flush_waits_for_the_subscriber_to_acknowledge(ros_context):
         executor.shutdown()
         listener.destroy_node()
         node.destroy_node()
+
+
+def test_finish_waits_for_the_last_milestone_then_ends_the_node(ros_context):
+    node = make_node(ros_context)
+    # The launcher lives in its own context: the node's is shut down by finish().
+    launcher_context = rclpy.Context()
+    rclpy.init(context=launcher_context, domain_id=ros_context.get_domain_id())
+    launcher = Node("launcher", context=launcher_context)
+    node_executor = SingleThreadedExecutor(context=ros_context)
+    launcher_executor = SingleThreadedExecutor(context=launcher_context)
+    try:
+        say = ProgressReporter(node)
+        got = []
+        launcher.create_subscription(String, "/param_check/progress", lambda m: got.append(m.data), PROGRESS_QOS)
+        launcher_executor.add_node(launcher)
+        node_executor.add_node(node)
+        deadline = time.monotonic() + 20.0
+        while node.count_subscribers("/param_check/progress") == 0 and time.monotonic() < deadline:
+            launcher_executor.spin_once(timeout_sec=0.05)
+        say("exploration finished")
+        finish(node, timeout_s=10.0)
+        while ros_context.ok() and time.monotonic() < deadline:
+            node_executor.spin_once(timeout_sec=0.05)
+            launcher_executor.spin_once(timeout_sec=0.0)
+        while not got and time.monotonic() < deadline:
+            launcher_executor.spin_once(timeout_sec=0.05)
+        assert not ros_context.ok()
+        assert got == ["exploration finished"]
+    finally:
+        node_executor.shutdown()
+        launcher_executor.shutdown()
+        launcher.destroy_node()
+        node.destroy_node()
+        rclpy.try_shutdown(context=launcher_context)

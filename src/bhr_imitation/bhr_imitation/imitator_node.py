@@ -19,7 +19,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -27,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import ImageMarker
 
-from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, run_node
+from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, finish, run_node
 from bhr_imitation.cli import format_matrix
 from bhr_imitation.features import ImitationError
 from bhr_imitation.planning import command_velocities
@@ -187,7 +186,7 @@ class Imitator(Node):
         )
         print(f"DTW, robot (rows) vs human (columns), {p.dtw_scope} {p.dtw_normalisation} scale:", flush=True)
         print(format_matrix(runner.labels, scores.matrix), flush=True)
-        rclpy.try_shutdown(context=self.context)
+        finish(self)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -13,18 +13,15 @@ busy-spins a MultiThreadedExecutor). See docs/design.md, "Stage 1".
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
-import rclpy
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32
 
-from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, run_node, steady_timer
+from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, finish, run_node, steady_timer
 from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, DESIGNS, BabblingRun, babbling_joints, plan_babbling
@@ -96,7 +93,6 @@ class Babbler(Node):
             raise StartupError(f"parameters design/amplitude/trials/steps/period_s: {exc}") from exc
         self._latest: dict[str, float] = {}
         self._run: BabblingRun | None = None
-        self._done_at: float | None = None
         self._progress = ProgressReporter(self)
         self._command_pub = self.create_publisher(JointState, "joint_commands", 10)
         self._trial_pub = self.create_publisher(Int32, "babble/trial", TRIAL_QOS)
@@ -137,7 +133,6 @@ class Babbler(Node):
                 self._start(now_ns)
             return
         if self._run.finished:
-            self._drain()
             return
         tick = self._run.tick(now_ns)
         if tick.marker is not None:
@@ -155,8 +150,8 @@ class Babbler(Node):
             self._done_pub.publish(Bool(data=True))
             if skipped := self._run.skipped:
                 self.get_logger().warning(f"{skipped} babbling step(s) were skipped: the node clock ran ahead")
-            self._done_at = time.monotonic()
-            self._drain()
+            if self.params.exit_when_done:
+                finish(self, (self._trial_pub, self._done_pub, self._command_pub))
 
     def _start(self, now_ns: int) -> None:
         initial = [self._latest[n] for n in self._names]
@@ -168,18 +163,6 @@ class Babbler(Node):
             f"{len(plan) * plan.period_s:.1f} s), largest step {plan.max_step():.4f} rad; "
             f"starting in {self.params.start_delay_s:g} s"
         )
-
-    def _drain(self) -> None:
-        """Exit once the last messages are acknowledged (at most 5 s wall), unless told to stay up."""
-        if not self.params.exit_when_done or self._done_at is None:
-            return
-        pubs = (self._trial_pub, self._done_pub, self._command_pub)
-        acked = all(pub.wait_for_all_acked(Duration(seconds=0)) for pub in pubs)
-        if acked or time.monotonic() - self._done_at > 5.0:
-            if not acked:
-                self.get_logger().warning("babble/trial or joint_commands not acknowledged by every subscriber")
-            self._done_at = None
-            rclpy.try_shutdown(context=self.context)
 
 
 def main(args: list[str] | None = None) -> None:

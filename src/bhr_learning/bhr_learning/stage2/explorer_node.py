@@ -15,12 +15,11 @@ import os
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, run_node
+from bhr_driver.node_utils import ProgressReporter, StartupError, declare_parameters, finish, run_node
 from bhr_driver.robot_model import RobotDescription, RobotDescriptionError
 from bhr_learning.stage2.exploration import Exploration
 from bhr_learning.stage2.explorer_params import ExplorerParams
@@ -179,8 +178,7 @@ class Explorer(Node):
         path = write_limits(self._limits, self._out / "limits.yaml")
         self._progress(f"exploration finished; limits (deg) written to {path}: {self._limits.describe()}")
         if not self._stay_up:
-            # Exit a moment later, still spinning, so the last progress message reaches the subscribers.
-            self.create_timer(0.5, lambda: rclpy.try_shutdown(context=self.context), clock=self._steady)
+            finish(self)
 
 
 def main(args: list[str] | None = None) -> None:
