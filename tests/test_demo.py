@@ -150,13 +150,12 @@ def test_ponnet_reaches_its_targets_through_the_world(quick_run):
 
 
 def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
-    """Table 3: every robot motion nearest its own demonstration; the lifts asserted, the whole matrix XFAIL if missed.
+    """Table 3 as every run must show it: the lifts nearest their own demonstrations, dtw.json's own check equal to
+    the matrix's.
 
-    Measured through the node graph (docs/design.md, stage 3): the lifts were nearest their own demonstrations, in
-    row and column, in every run measured; the whole check held in twelve of thirteen real demo run folders, and
-    the thirteenth missed in four of four runs by pull vs push (its right hand hidden behind the forearm through
-    most of pull); a folder that had held, run again three times, held once. A miss of the whole check is
-    therefore reported as XFAIL with the matrix, not hidden; a lift not nearest its own demonstration fails.
+    Whether push and pull are too varies from run to run (docs/findings.md, stage 3: a hand hidden behind the
+    forearm through most of pull), so this test does not claim it: benchmarks/table3_rate.py measures the rate
+    over fresh seeds. The matrix and margins are printed.
     """
     run, _ = quick_run
     table = json.loads((run / "dtw.json").read_text())
@@ -172,11 +171,6 @@ def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
         assert np.argmin(matrix[:, i]) == i, f"human {labels[i]} column: {np.round(matrix[:, i], 2)}"
     strict = all(np.argmin(matrix[i]) == i and np.argmin(matrix[:, i]) == i for i in range(4))
     assert strict == table["every_diagonal_is_minimum"]
-    if not strict:
-        pytest.xfail(
-            f"Table 3 not minimal in every row and column (margins {table['margins']}, lost steps "
-            f"{table['lost_markers']}, rehearsal {table['rehearsal']}):\n{np.round(matrix, 2)}"
-        )
 
 
 def test_the_report_shows_every_figure(quick_run):
