@@ -9,6 +9,11 @@ sim:
   tracking_time_constant_s: 0.03
   # How long a servo pushes a mechanical stop at maximum load before the overload alarm trips.
   overload_trip_s: 0.3
+  # Imperfections of every servo (0 = none): the standard deviation of the Gaussian noise on each
+  # reading of Present Position (ticks, rounded), and the dead band of the position loop (ticks): a
+  # servo within this many ticks of its goal stops correcting and rests there, short of the goal.
+  position_noise_ticks: 0.0
+  dead_band_ticks: 0.0
   servos:
     # joint: the physical joint the servo turns; mirrored: mounted turning the opposite way;
     # stops_deg: the effective physical stops of the joint [low, high] in degrees, where its motion

@@ -41,9 +41,11 @@ def config(servos: list[dict], **overrides) -> dict:
     return {"sim": sim}
 
 
-def make_chain(*, mirrored: bool = False, stops: tuple[float, float] = (-104.0, 104.0)) -> SimChain:
+def make_chain(
+    *, mirrored: bool = False, stops: tuple[float, float] = (-104.0, 104.0), seed: int = 0, **overrides
+) -> SimChain:
     spec = {"id": 1, "joint": "j", "mirrored": mirrored, "stops_deg": list(stops), "initial_deg": 0.0}
-    return SimChain(sim_config_from_dict(config([spec])), clock=ManualClock())
+    return SimChain(sim_config_from_dict(config([spec], **overrides)), clock=ManualClock(), seed=seed)
 
 
 def read(chain: SimChain, address: int, length: int, servo_id: int = 1) -> tuple[int, bytes]:
@@ -192,3 +194,55 @@ def test_wheel_mode_turns_at_the_commanded_speed() -> None:
     v = 200 * 0.111 * 6.0 * 1023.0 / 300.0
     assert pos == pytest.approx(512 - 0.1 * v, abs=2)
     assert speed == 200 | 0x400
+
+
+def test_position_read_noise_has_the_configured_spread_and_follows_the_seed() -> None:
+    chain = make_chain(position_noise_ticks=1.0, seed=3)
+    readings = [present(chain)[1] for _ in range(2000)]
+    # The shaft stays at 512; each READ of it is 512 + N(0, 1) rounded to a tick.
+    assert chain.servo(1).position == 512
+    assert sum(readings) / len(readings) == pytest.approx(512, abs=0.1)
+    spread = math.sqrt(sum((r - 512) ** 2 for r in readings) / len(readings))
+    assert spread == pytest.approx(math.sqrt(1.0 + 1 / 12), rel=0.1)  # Gaussian plus rounding
+    assert set(readings) <= set(range(506, 519))
+    again = make_chain(position_noise_ticks=1.0, seed=3)
+    assert [present(again)[1] for _ in range(2000)] == readings
+    other = make_chain(position_noise_ticks=1.0, seed=4)
+    assert [present(other)[1] for _ in range(50)] != readings[:50]
+    # The other items of the same READ are untouched, and a READ that skips address 36 is exact.
+    assert present(chain)[2:] == (0, 0)
+    assert read(chain, 30, 2)[1] == bytes(lo_hi(512))
+
+
+def test_without_imperfections_a_read_is_the_shaft_position() -> None:
+    chain = make_chain()
+    assert [present(chain)[1] for _ in range(20)] == [512] * 20
+
+
+def test_dead_band_stops_short_of_the_goal_on_the_side_it_came_from() -> None:
+    chain = make_chain(dead_band_ticks=2.0)
+    enable(chain)
+    chain.feed(pkt(1, 3, 30, *lo_hi(600)))
+    chain.clock.advance(1.0)
+    # The lag approaches 600 from below and stops at the first step within 2 ticks: 598.0 .. 598.1 (the lag
+    # covers 1 - exp(-1 ms / 30 ms) = 3.3 % of the remaining 2 ticks in a step).
+    position = chain.servo(1).position
+    assert 598.0 <= position <= 598.1
+    assert present(chain) == (0, 598, 0, 0)
+    assert read(chain, 46, 1)[1] == b"\x00"  # not moving: it is done as far as it is concerned
+    # A goal inside the dead band does nothing; one outside it moves again, now from above.
+    chain.feed(pkt(1, 3, 30, *lo_hi(599)))
+    chain.clock.advance(1.0)
+    assert chain.servo(1).position == position
+    chain.feed(pkt(1, 3, 30, *lo_hi(500)))
+    chain.clock.advance(1.0)
+    assert 501.9 <= chain.servo(1).position <= 502.0
+
+
+def test_imperfections_are_validated() -> None:
+    spec = {"id": 1, "joint": "j", "mirrored": False, "stops_deg": [-10, 10], "initial_deg": 0.0}
+    for key in ("position_noise_ticks", "dead_band_ticks"):
+        with pytest.raises(ValueError, match=f"sim.{key}"):
+            sim_config_from_dict(config([spec], **{key: -1.0}))
+        with pytest.raises(ValueError, match=f"sim.{key}"):
+            sim_config_from_dict(config([spec], **{key: "some"}))

@@ -50,7 +50,9 @@ class SimConfig:
     """The simulated robot's physical truth (``sim:`` in config/sim_robot.yaml).
 
     Optional keys (defaults in brackets): ``temperature_c`` [32], ``voltage_v`` [12.0],
-    ``free_load_fraction`` [0.1].
+    ``free_load_fraction`` [0.1], and the servos' imperfections ``position_noise_ticks`` [0] (standard
+    deviation of the present position's read noise) and ``dead_band_ticks`` [0] (how far short of its goal a
+    servo stops correcting); see :class:`~bhr_driver.sim.servo.SimServo`.
     """
 
     baud: int
@@ -61,6 +63,8 @@ class SimConfig:
     temperature_c: int = 32
     voltage_v: float = 12.0
     free_load_fraction: float = 0.1
+    position_noise_ticks: float = 0.0
+    dead_band_ticks: float = 0.0
     source: str = "<dict>"
 
 
@@ -114,6 +118,8 @@ def sim_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Sim
         temperature = _number(sim.get("temperature_c", 32), "sim.temperature_c", minimum=0.0)
         voltage = _number(sim.get("voltage_v", 12.0), "sim.voltage_v", minimum=0.0)
         free = _number(sim.get("free_load_fraction", 0.1), "sim.free_load_fraction", minimum=0.0)
+        noise = _number(sim.get("position_noise_ticks", 0.0), "sim.position_noise_ticks", minimum=0.0)
+        dead_band = _number(sim.get("dead_band_ticks", 0.0), "sim.dead_band_ticks", minimum=0.0)
         servos_raw = need("servos")
         if not isinstance(servos_raw, list) or not servos_raw:
             raise SimConfigError("sim.servos: expected a non-empty list of servo mappings")
@@ -162,6 +168,8 @@ def sim_config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Sim
         temperature_c=round(temperature),
         voltage_v=voltage,
         free_load_fraction=free,
+        position_noise_ticks=noise,
+        dead_band_ticks=dead_band,
         source=source,
     )
 
@@ -312,7 +320,7 @@ class SimChain:
     faults : FaultConfig, optional
         Faults to inject into the replies.
     seed : int
-        Seed of the fault generator.
+        Seed of the fault generator and of each servo's position read noise (its own generator per servo).
     """
 
     def __init__(
@@ -354,6 +362,9 @@ class SimChain:
                 free_load_fraction=cfg.free_load_fraction,
                 baud_register=baud_register,
                 t0=t0,
+                position_noise_ticks=cfg.position_noise_ticks,
+                dead_band_ticks=cfg.dead_band_ticks,
+                noise_seed=f"position-noise/{seed}/{spec.id}",
             )
             for spec in cfg.servos
         ]

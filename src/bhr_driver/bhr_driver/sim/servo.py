@@ -12,7 +12,11 @@ Motion model, all time from the caller in simulated seconds (no sleeps):
   0 holding, limp or with torque off (no gravity);
 * overload: ``overload_trip_s`` at maximum load sets the overload bit; with alarm shutdown bit 5 the torque
   limit drops to 0 and the bit stays until it is rewritten, otherwise it clears when the push ends;
-* temperature and voltage are configured constants; their alarm bits follow the control table's limits.
+* temperature and voltage are configured constants; their alarm bits follow the control table's limits;
+* imperfections (both 0 by default): ``position_noise_ticks``, the standard deviation of Gaussian noise on every
+  READ of the present position (rounded to ticks; the shaft itself is where the model says), and
+  ``dead_band_ticks``, the play of the position loop: once within this many ticks of the goal the servo stops
+  correcting, so the shaft rests up to that far short of the goal, on the side it came from.
 
 See docs/design.md, "Deliberate pairs" and "Simulation and time".
 """
@@ -20,6 +24,7 @@ See docs/design.md, "Deliberate pairs" and "Simulation and time".
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass
 
 from bhr_driver.sim.control_table import (
@@ -129,6 +134,12 @@ class SimServo:
         Baud rate register at power-on.
     t0 : float
         Simulated time of power-on, seconds.
+    position_noise_ticks : float
+        Standard deviation of the noise on each READ of the present position, ticks (0 = exact).
+    dead_band_ticks : float
+        The servo stops correcting once within this many ticks of its goal (0 = it settles on the goal).
+    noise_seed : int or str
+        Seed of the read noise generator.
     """
 
     #: Longest physics step; the lag is integrated exactly, the speed clip and the stops to this step.
@@ -150,11 +161,19 @@ class SimServo:
         free_load_fraction: float = 0.1,
         baud_register: int = 1,
         t0: float = 0.0,
+        position_noise_ticks: float = 0.0,
+        dead_band_ticks: float = 0.0,
+        noise_seed: int | str = 0,
     ) -> None:
         if not 0 <= servo_id <= 253:
             raise ValueError(f"servo id must be in 0..253, got {servo_id}")
         if time_constant_s <= 0 or no_load_speed_rpm <= 0 or overload_trip_s < 0:
             raise ValueError("time_constant_s and no_load_speed_rpm must be > 0, overload_trip_s >= 0")
+        if not position_noise_ticks >= 0 or not dead_band_ticks >= 0:
+            raise ValueError("position_noise_ticks and dead_band_ticks must be >= 0")
+        self.position_noise_ticks = float(position_noise_ticks)
+        self.dead_band_ticks = float(dead_band_ticks)
+        self._noise_rng = random.Random(noise_seed)
         self.joint = joint
         self.mirrored = bool(mirrored)
         self.no_load_speed_rpm = float(no_load_speed_rpm)
@@ -279,7 +298,7 @@ class SimServo:
         err = self.get(ADDR_GOAL_POSITION, 2) - self.position
         margin = self.table[ADDR_CCW_MARGIN] if err > 0 else self.table[ADDR_CW_MARGIN]
         blocked = (err > 0 and self.position >= self.stop_ticks[1]) or (err < 0 and self.position <= self.stop_ticks[0])
-        return abs(err) > max(margin, 0.5) and not blocked
+        return abs(err) > max(margin, 0.5, self.dead_band_ticks) and not blocked
 
     # --- physics ----------------------------------------------------------------------------------------
     def _limp(self) -> bool:
@@ -330,6 +349,14 @@ class SimServo:
             push_mag = torque_limit if v_cmd else 0.0
         else:
             err = goal - p0
+            if self.dead_band_ticks > 0 and abs(err) <= self.dead_band_ticks:
+                # Inside the play of the position loop nothing drives the shaft: it rests where it is.
+                self.velocity = 0.0
+                self.load = 0.0
+                self._stall_s = 0.0
+                if self._overload and self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD == 0:
+                    self._overload = False
+                return True
             if abs(err) / self.time_constant_s <= vmax:
                 # Inside the linear region the lag is integrated exactly.
                 p1 = goal - err * math.exp(-dt / self.time_constant_s)
@@ -474,7 +501,7 @@ class SimServo:
                 if address + length > TABLE_SIZE:
                     error = ERR_RANGE
                 else:
-                    reply_params = bytes(self.table[address : address + length])
+                    reply_params = self._read(address, length)
         elif instruction == WRITE:
             error = ERR_INSTRUCTION if len(params) < 2 else self._write(params[0], bytes(params[1:]))
         elif instruction == REG_WRITE:
@@ -515,6 +542,17 @@ class SimServo:
         if instruction == PING or (instruction == READ and level >= 1) or level >= 2:
             return status_packet(reply_id, error | self.alarm_bits(), reply_params)
         return None
+
+    def _read(self, address: int, length: int) -> bytes:
+        """The bytes a READ returns: the control table, with the present position as noisy as configured."""
+        data = bytearray(self.table[address : address + length])
+        overlap = range(max(address, ADDR_PRESENT_POSITION), min(address + length, ADDR_PRESENT_POSITION + 2))
+        if self.position_noise_ticks > 0 and overlap:
+            noisy = round(self.position + self._noise_rng.gauss(0.0, self.position_noise_ticks))
+            value = min(1023, max(0, noisy)).to_bytes(2, "little")
+            for a in overlap:
+                data[a - address] = value[a - ADDR_PRESENT_POSITION]
+        return bytes(data)
 
     def _sync_write(self, params: bytes) -> None:
         """Pick this servo's block out of a SYNC_WRITE (addr, L, then (id, L bytes) per servo)."""
