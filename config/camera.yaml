@@ -9,6 +9,7 @@ camera:
     joint_states_topic: sim/joint_states   # sim: ground-truth physical joint angles
     publish_truth: true         # sim: camera/sim/fixation (crawl), camera/sim/markers (sit)
     robot_description: ""       # "" = config/robot.yaml
+    sim_config: ""              # sim: the power-on pose comes from it; "" = config/sim_robot.yaml
     # sim only: camera imperfections (all off by default)
     noise_sigma: 0.0            # grey levels
     blur_sigma: 0.0             # px

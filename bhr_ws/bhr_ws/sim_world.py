@@ -109,6 +109,7 @@ def simulate_babbling(
     seed: int = 0,
     sim_config: Any = None,
     robot: Any = None,
+    build_robot: Any = None,
     realism: Any = None,
     trials: int = 20,
     steps: int = 100,
@@ -136,10 +137,15 @@ def simulate_babbling(
     seed : int
         Seeds the references, the renderer's realism and the ``truth`` noise (same seed, same data).
     sim_config : SimConfig, path or None
-        The simulated world (wiring, mirrored mounts); default ``config/sim_robot.yaml``.
+        The simulated world (wiring, mirrored mounts, start pose, servo imperfection); default
+        ``config/sim_robot.yaml``.
     robot : RobotDescription, path or None
-        The robot description the driver uses (joint names, limits) and the crawl renderer's geometry;
-        default ``config/robot.yaml``.
+        The robot description the driver uses (joint names, ids, limits: the user's belief); default
+        ``config/robot.yaml``.
+    build_robot : RobotDescription, path or None
+        The physical build the crawl renderer draws and the truth is computed on (segment lengths, camera mount);
+        default ``robot``. A :class:`bhr_ws.worlds.World` gives all three: ``sim_config=world.sim_config,
+        build_robot=world.build_robot(), realism=world.realism``.
     realism : bhr_perception.render.Realism, optional
         Camera imperfections of the render (default: none).
     trials, steps, period, amplitude
@@ -176,11 +182,16 @@ def simulate_babbling(
         raise ValueError(f"truth_noise_px must be >= 0, got {truth_noise_px!r}")
     if robot is None or isinstance(robot, str | os.PathLike):
         robot = RobotDescription.load(robot)
+    if build_robot is None:
+        build_robot = robot
+    elif isinstance(build_robot, str | os.PathLike):
+        build_robot = RobotDescription.load(build_robot)
     config = sim_config if isinstance(sim_config, SimConfig) else load_sim_config(sim_config)
     realism = realism if realism is not None else Realism()
 
     clock = ManualClock()
-    sim_chain = SimChain(config, clock=clock)
+    # The session's seed also seeds the servos' read noise (when the world has any).
+    sim_chain = SimChain(config, clock=clock, seed=seed)
     if physics_step_s is not None:
         if not 0 < physics_step_s <= period:
             raise ValueError(f"physics_step_s must be in (0, period={period}] s, got {physics_step_s!r}")
@@ -210,7 +221,7 @@ def simulate_babbling(
             limits=limits,
             max_speed_rad_s=0.5 * no_load_rad_s,
         )
-        renderer = CrawlRenderer(robot, realism=realism, seed=seed)
+        renderer = CrawlRenderer(build_robot, realism=realism, seed=seed)
         tracker = None if estimator == "truth" else EgomotionTracker(estimator)
         noise_rng = np.random.default_rng([seed, 7])
         total = trials * steps
@@ -231,7 +242,7 @@ def simulate_babbling(
                 skipped_reads += 1  # the previous reading stands in, as the newest published one would
             rows[i, : len(motor_ids)] = [s.position for s in chain.servos]
             angles = sim_chain.physical_joint_positions()
-            angles = {j: a for j, a in angles.items() if j in robot.joint_names}
+            angles = {j: a for j, a in angles.items() if j in build_robot.joint_names}
             if tracker is None:
                 r_cam, t_cam = renderer.camera_pose(angles)
                 if i == 0:
@@ -260,7 +271,7 @@ def simulate_babbling(
     finally:
         transport.close()
         sim.unregister_chain(name)
-    truth, mirrored = truth_limbs_from_sim(config, robot)
+    truth, mirrored = truth_limbs_from_sim(config, build_robot)
     info = {
         "design": design,
         "seed": int(seed),

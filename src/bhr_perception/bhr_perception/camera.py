@@ -61,6 +61,7 @@ class CameraParams:
     )
     publish_truth: bool = param(True, SIM_ONLY + "publish camera/sim/fixation (crawl) or camera/sim/markers (sit)")
     robot_description: str = param("", "Robot description YAML; '' = config/robot.yaml")
+    sim_config: str = param("", SIM_ONLY + "sim configuration the power-on pose comes from; '' = config/sim_robot.yaml")
     noise_sigma: float = param(0.0, SIM + "Gaussian sensor noise (grey levels)", value_range=(0.0, 100.0))
     blur_sigma: float = param(0.0, SIM + "Gaussian blur (px)", value_range=(0.0, 20.0))
     flicker: float = param(0.0, SIM + "per-frame brightness gain in [1 - flicker, 1 + flicker]", value_range=(0.0, 0.9))
@@ -112,10 +113,13 @@ def parse_source(source: str) -> tuple[str, str | int]:
     return "file", text
 
 
-def power_on_pose(robot: RobotDescription) -> dict[str, float]:
-    """Physical joint angles (rad) at power-on from ``config/sim_robot.yaml``; joints it omits at 0."""
+def power_on_pose(robot: RobotDescription, sim_config: str | Path | None = None) -> dict[str, float]:
+    """Physical joint angles (rad) at power-on from a sim configuration (default ``config/sim_robot.yaml``).
+
+    Joints the configuration omits are at 0.
+    """
     pose = dict.fromkeys(robot.joint_names, 0.0)
-    for servo in load_sim_config(None).servos:
+    for servo in load_sim_config(sim_config or None).servos:
         if servo.joint in pose:
             pose[servo.joint] = math.radians(servo.initial_deg)
     return pose
@@ -241,7 +245,7 @@ class SimulatedView:
     Parameters
     ----------
     params : CameraParams
-        ``scene``, ``robot_description``, the realism knobs and ``seed``.
+        ``scene``, ``robot_description``, ``sim_config``, the realism knobs and ``seed``.
 
     Raises
     ------
@@ -257,7 +261,7 @@ class SimulatedView:
         except (OSError, ValueError) as exc:
             raise StartupError(f"parameter robot_description: {exc}") from exc
         try:
-            self.angles = power_on_pose(robot)
+            self.angles = power_on_pose(robot, params.sim_config)
         except (OSError, ValueError) as exc:
             raise StartupError(f"cannot read the power-on pose: {exc}") from exc
         self.scene = params.scene

@@ -120,6 +120,24 @@ def test_the_simulated_view_follows_known_finite_joints():
     assert view.render(-1.0).image.shape == (480, 640, 3)
 
 
+def test_the_power_on_pose_comes_from_the_sim_config_parameter(tmp_path):
+    import yaml
+
+    from bhr_driver.robot_model import find_config
+
+    world = yaml.safe_load(find_config("sim_robot.yaml").read_text())
+    for servo in world["sim"]["servos"]:
+        if servo["joint"] == "r_elbow":
+            servo["initial_deg"] = 30.0
+    path = tmp_path / "sim_robot.yaml"
+    path.write_text(yaml.safe_dump(world))
+    view = SimulatedView(CameraParams(sim_config=str(path)))
+    assert view.angles["r_elbow"] == pytest.approx(math.radians(30.0))
+    assert view.angles["l_elbow"] == 0.0
+    with pytest.raises(StartupError, match="power-on pose"):
+        SimulatedView(CameraParams(sim_config=str(tmp_path / "missing.yaml")))
+
+
 def test_an_unknown_scene_lists_the_valid_ones():
     with pytest.raises(StartupError, match="valid scenes: crawl, sit"):
         SimulatedView(CameraParams(scene="moon"))
