@@ -27,6 +27,7 @@ from bhr_learning.bags.cli import add_bag_parser
 from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser
 from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder
+from bhr_ws.worlds import WORLD_FILE, WorldError, load_world
 
 
 def _stage(text: str) -> int:
@@ -64,6 +65,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
             )
             return 2
         args.out = str(previous)
+    world = None
+    if args.world is not None and args.robot != "sim":
+        print("bhr demo: --world is the simulated robot's physical truth; it cannot be used with --robot real",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    recorded = Path(args.out) / "world" / WORLD_FILE if args.out else None
+    spec = args.world if args.world is not None else recorded if recorded and recorded.is_file() else None
+    if spec is not None and args.robot == "sim":
+        # A run continued without --world stays in the world its earlier stages ran in.
+        try:
+            world = load_world(spec)
+        except WorldError as exc:
+            print(f"bhr demo: --world {exc}", file=sys.stderr)
+            return 2
     options = pipeline.DemoOptions(
         out=new_run_folder(args.out),
         seed=args.seed,
@@ -74,6 +89,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         bvh=bvh,
         stages=(args.stage,) if args.stage else STAGES,
         rtf=args.rtf,
+        world=world,
     )
     return pipeline.run_demo(options, sys.argv[1:])
 
@@ -144,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--port", default="/dev/ttyUSB0", help="with --robot real: the servo bus port")
     demo.add_argument("--camera", default="0", help="with --robot real: camera device index or path")
     demo.add_argument("--rtf", type=float, default=2.0, help="simulated robot: sim seconds per wall second")
+    demo.add_argument(
+        "--world",
+        metavar="FILE|random:N",
+        help="simulated robot: the world (an overlay on config/sim_robot.yaml, see config/worlds/example.yaml) or "
+        "random world N; default the packaged world, or the one the run folder's earlier stages ran in",
+    )
     demo.set_defaults(func=cmd_demo)
 
     ping = sub.add_parser("ping", help="scan a servo bus and list the servos that answer")

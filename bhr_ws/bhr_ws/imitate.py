@@ -27,6 +27,7 @@ from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signal
 from bhr_ws.progress import FINAL_LINES_S, ProgressRelay, Say, say
 from bhr_ws.robot import start_robot as start_driver_and_camera
 from bhr_ws.run_folders import RUNS_DIR, latest_run
+from bhr_ws.worlds import World
 
 #: Camera frame rate (Hz of the node clock): two frames per 125 ms control step are plenty, and a 2-core
 #: machine renders and tracks 10 Hz at twice real time (stage 2 measured the same).
@@ -50,10 +51,21 @@ def start_robot(
     port: str = "/dev/ttyUSB0",
     camera: str = "0",
     bag: Path | None = None,
+    world: World | None = None,
+    world_dir: Path | None = None,
 ) -> list[NodeProcess]:
-    """Start the driver, camera, marker tracker (and recorder into ``bag``) in ``graph``."""
+    """Start the driver, camera, marker tracker (and recorder into ``bag``) in ``graph`` (in ``world``, when
+    given: see :func:`bhr_ws.robot.start_robot`)."""
     clock = start_driver_and_camera(
-        graph, robot=robot, rtf=rtf, port=port, camera=camera, scene="sit", rate_hz=CAMERA_RATE_HZ
+        graph,
+        robot=robot,
+        rtf=rtf,
+        port=port,
+        camera=camera,
+        scene="sit",
+        rate_hz=CAMERA_RATE_HZ,
+        world=world,
+        world_dir=world_dir,
     )
     children = list(graph.children)
     children.append(graph.start("marker_tracker", clock))
@@ -173,6 +185,8 @@ def run_imitation(
     camera: str = "0",
     bag: Path | None = None,
     graph_logs: Path | None = None,
+    world: World | None = None,
+    world_dir: Path | None = None,
 ) -> dict:
     """Imitate BVH files (none: the four generated demonstrations) on the robot; returns the parsed dtw.json.
 
@@ -194,6 +208,8 @@ def run_imitation(
         Record joint_states, joint_commands, markers and imitation/motion into this bag folder.
     graph_logs
         Folder for the node processes' logs (default ``out / "processes"``).
+    world, world_dir
+        The simulated world and the folder its files go to (see :func:`bhr_ws.robot.start_robot`).
 
     Raises
     ------
@@ -204,7 +220,7 @@ def run_imitation(
     sim = robot == "sim"
     with NodeGraph(Path(graph_logs) if graph_logs else out / "processes") as graph:
         say(f"starting the robot ({'simulated, RTF ' + str(rtf) if sim else port}) in ROS domain {graph.domain_id}")
-        start_robot(graph, robot=robot, rtf=rtf, port=port, camera=camera, bag=bag)
+        start_robot(graph, robot=robot, rtf=rtf, port=port, camera=camera, bag=bag, world=world, world_dir=world_dir)
         try:
             return run_imitator(graph, Path(run_dir), bvh_files, out=out, seed=seed, rtf=rtf, say=say, sim_time=sim)
         except GraphError as exc:

@@ -11,7 +11,9 @@ real time, and stops it before the next:
   ``learner`` stage 2 -> PONNET files; held-out targets (:mod:`bhr_ws.world_check`) -> ``stage2_check.json``;
 - stage 3: :func:`bhr_ws.imitate.run_imitation` -> ``dtw.csv``, ``dtw.json``, Figures 35-37.
 
-``run.json`` records each stage's status, wall time and headline figures as it ends; the report
+On the simulated robot the run can be any world (``--world``, :mod:`bhr_ws.worlds`): its files go into the run
+folder's ``world/``, the simulator and the camera use them, and stage 1 is scored against the world's arms.
+``run.json`` records the world and each stage's status, wall time and headline figures as it ends; the report
 (:mod:`bhr_ws.report`) is written at the end whatever happened. Ctrl-C or SIGTERM stops every child by PID.
 See docs/design.md, "The demo".
 """
@@ -30,7 +32,6 @@ from typing import Any
 from std_srvs.srv import Trigger
 
 from bhr_driver.robot_model import RobotDescription
-from bhr_driver.sim.chain import load_sim_config
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
 from bhr_learning.stage1.babbling import BabblingData
@@ -41,8 +42,8 @@ from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscri
 from bhr_ws.report import write_report
 from bhr_ws.robot import start_robot
 from bhr_ws.run_folders import RUN_FILE, STAGES, RunRecord
-from bhr_ws.sim_world import truth_limbs_from_sim
 from bhr_ws.world_check import CHECK_FILE, check_inverse
+from bhr_ws.worlds import World, load_world
 
 STAGE_NAMES = {1: "limb affordance by motor babbling", 2: "self-exploration and PONNET", 3: "imitation and DTW"}
 #: What a person does to the real robot before each stage (the simulated world switches scenes by itself).
@@ -119,6 +120,8 @@ class DemoOptions:
     bvh: list[Path] = field(default_factory=list)
     stages: tuple[int, ...] = STAGES
     rtf: float = 2.0
+    #: The simulated world (None: the packaged one, config/sim_robot.yaml).
+    world: World | None = None
 
     @property
     def plan(self) -> Plan:
@@ -127,6 +130,11 @@ class DemoOptions:
     @property
     def sim(self) -> bool:
         return self.robot == "sim"
+
+    @property
+    def world_dir(self) -> Path:
+        """Where the run folder records the world's files."""
+        return self.out / "world"
 
 
 def _start_robot(graph: NodeGraph, options: DemoOptions, scene: str, rate_hz: float) -> dict[str, Any]:
@@ -139,6 +147,8 @@ def _start_robot(graph: NodeGraph, options: DemoOptions, scene: str, rate_hz: fl
         scene=scene,
         rate_hz=rate_hz,
         seed=options.seed,
+        world=options.world,
+        world_dir=options.world_dir,
     )
 
 
@@ -221,22 +231,23 @@ def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
     schema = read_body_schema(run / "body_schema.yaml")
     found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
     out: dict[str, Any] = {"limbs": found, "readout": schema.readout}
-    truth = simulated_truth() if options.sim else None
+    truth = simulated_truth(options) if options.sim else None
     if truth is not None:
         out["truth_limbs"] = truth
         out["schema_matches_wiring"] = found == truth
     return out
 
 
-def simulated_truth() -> list[list[int]]:
-    truth, _ = truth_limbs_from_sim(load_sim_config(None), RobotDescription.load())
-    return sorted(sorted(limb) for limb in truth)
+def simulated_truth(options: DemoOptions) -> list[list[int]]:
+    """The simulated world's arms (servo ids), each sorted, in sorted order."""
+    world = options.world if options.world is not None else load_world("default")
+    return sorted(sorted(limb) for limb in world.truth_limbs())
 
 
 def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: Say) -> dict[str, Any]:
     """The study's Figure-34 sweep (and Figures 14, 28, 29, 32, 33, Tables 1-2) on the recorded sessions."""
     plan = options.plan
-    truth = simulated_truth() if options.sim else None
+    truth = simulated_truth(options) if options.sim else None
     if truth is None:
         emit("stage 1: the Figure-34 sweep scores against a known wiring; on the real robot it is skipped")
         return {"skipped": "the real robot's wiring is not known to the scoring"}
@@ -348,6 +359,8 @@ def run_stage3(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         camera=options.camera,
         bag=bag,
         graph_logs=run / "processes" / "stage3",
+        world=options.world,
+        world_dir=options.world_dir,
     )
     return {"bag": str(bag), "dtw": result}
 
@@ -362,10 +375,19 @@ def run_demo(options: DemoOptions, argv: list[str], emit: Say = say) -> int:
     path = run / RUN_FILE
     plan = asdict(options.plan)
     command = "bhr " + " ".join(argv)
+    world = options.world
     record = RunRecord.resume(
-        path, command=command, seed=options.seed, quick=options.quick, robot=options.robot, plan=plan
+        path,
+        command=command,
+        seed=options.seed,
+        quick=options.quick,
+        robot=options.robot,
+        plan=plan,
+        world=world.spec if world is not None else None,
     )
     record.write(path)
+    if world is not None:
+        world.write(options.world_dir)
 
     def mark(stage: int, status: str, wall_s: float | None = None, message: str = "", **details: Any) -> None:
         record.set_stage(stage, status, wall_s, message, **details)
@@ -374,6 +396,8 @@ def run_demo(options: DemoOptions, argv: list[str], emit: Say = say) -> int:
     started = time.monotonic()
     mode = f"simulated robot at {options.rtf:g}x real time" if options.sim else f"real robot on {options.port}"
     emit(f"run folder {run}; {mode}; seed {options.seed}; {'quick' if options.quick else 'full'} run")
+    if world is not None:
+        emit(f"simulated world {world.name} ({world.spec}): its files are in {options.world_dir}")
     code = 0
     for stage in options.stages:
         emit(f"== stage {stage}/3: {STAGE_NAMES[stage]} ==")

@@ -1,7 +1,9 @@
 """Starting the robot in a node graph: the simulated one (``ax12_sim`` on a pty) or the real one on a port.
 
 Every stage of ``bhr demo`` (:mod:`bhr_ws.pipeline`) and ``bhr imitate`` (:mod:`bhr_ws.imitate`) starts its
-robot here, so both run the driver and camera the same way. See docs/design.md, "The demo".
+robot here, so both run the driver and camera the same way. The simulated robot can be any world
+(:mod:`bhr_ws.worlds`): the simulator and the camera get its files, the driver keeps the user's belief
+(config/robot.yaml). See docs/design.md, "The demo".
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
+from bhr_ws.worlds import SIM_FILE, World
 
 __all__ = ["start_robot", "wait_for_file"]
 
@@ -25,22 +28,36 @@ def start_robot(
     scene: str = "sit",
     rate_hz: float = 10.0,
     seed: int = 0,
+    world: World | None = None,
+    world_dir: Path | None = None,
 ) -> dict[str, Any]:
     """Driver and camera of either robot; returns the parameters every other node needs (sim time or not).
 
     The simulated robot is ``ax12_sim`` serving Protocol 1.0 bytes on a pty (and ``/clock``, and the ground truth
-    the camera renders from), with ``dynamixel_driver`` on that pty exactly as on a USB adapter.
+    the camera renders from), with ``dynamixel_driver`` on that pty exactly as on a USB adapter. With ``world``,
+    the world's files are written into ``world_dir`` (default ``<graph work dir>/world``) and ``ax12_sim``
+    simulates it, the camera renders its build, power-on pose and imperfections (seeded with ``seed``).
+
+    Raises
+    ------
+    ValueError
+        For a ``world`` with the real robot (a world is the simulated robot's truth).
     """
+    if world is not None and robot != "sim":
+        raise ValueError("a world is the simulated robot's physical truth; the real robot has its own")
     if robot == "sim":
         timing = {"use_sim_time": True}
         port_file = graph.work_dir / "ax12_sim.port"
         port_file.unlink(missing_ok=True)
-        sim = graph.start(
-            "ax12_sim",
-            {"port_file": str(port_file), "real_time_factor": float(rtf), "publish_clock": True, "seed": seed},
-        )
+        simulator = {"port_file": str(port_file), "real_time_factor": float(rtf), "publish_clock": True, "seed": seed}
+        view = {"source": "sim", "scene": scene, "rate_hz": rate_hz}
+        if world is not None:
+            folder = world.write(world_dir if world_dir is not None else graph.work_dir / "world")
+            simulator["config"] = str(folder / SIM_FILE)
+            view |= {**world.camera_parameters(folder), "seed": seed}
+        sim = graph.start("ax12_sim", simulator)
         graph.start("dynamixel_driver", {"port": wait_for_file(port_file, sim, 30.0), **timing})
-        graph.start("camera", {"source": "sim", "scene": scene, "rate_hz": rate_hz, **timing})
+        graph.start("camera", {**view, **timing})
     else:
         timing = {}
         graph.start("dynamixel_driver", {"port": port})

@@ -98,6 +98,9 @@ class RunRecord:
     seed: int | None = None
     quick: bool | None = None
     robot: str | None = None
+    #: The simulated world's spec (``random:N``, an overlay file) when not the packaged one; its files are in
+    #: the run folder's ``world/`` (:meth:`bhr_ws.worlds.World.write`).
+    world: str | None = None
     #: The run's :class:`bhr_ws.pipeline.Plan` as a mapping.
     plan: dict[str, Any] | None = None
     #: Every ``bhr`` command that wrote into the folder (``command``, ``started``).
@@ -110,7 +113,17 @@ class RunRecord:
 
     # -- what the demo does with it --
     @classmethod
-    def resume(cls, path: Path, *, command: str, seed: int, quick: bool, robot: str, plan: dict[str, Any]) -> RunRecord:
+    def resume(
+        cls,
+        path: Path,
+        *,
+        command: str,
+        seed: int,
+        quick: bool,
+        robot: str,
+        plan: dict[str, Any],
+        world: str | None = None,
+    ) -> RunRecord:
         """The record of a new invocation; one into a folder that has a record continues it (earlier stages kept)."""
         try:
             previous = cls.read(path)
@@ -123,6 +136,7 @@ class RunRecord:
             seed=seed,
             quick=quick,
             robot=robot,
+            world=world,
             plan=plan,
             invocations=[*previous.invocations, {"command": command, "started": now}],
             stages=previous.stages or {},
@@ -156,6 +170,8 @@ class RunRecord:
             "invocations": self.invocations,
             "stages": None if self.stages is None else {k: v.to_dict() for k, v in self.stages.items()},
         }
+        if self.world is not None:
+            out["world"] = self.world
         if self.wall_s is not None:
             out["wall_s"] = self.wall_s
         return out
@@ -174,6 +190,7 @@ class RunRecord:
             seed=data.get("seed"),
             quick=data.get("quick"),
             robot=data.get("robot"),
+            world=data.get("world"),
             plan=data.get("plan"),
             invocations=invocations if isinstance(invocations, list) else [],
             stages={k: StageRecord.from_dict(v) for k, v in stages.items() if isinstance(v, dict)}
