@@ -33,6 +33,15 @@ def test_a_record_is_written_stage_by_stage_and_read_back(tmp_path):
     assert back.wall_s == 15.3
 
 
+def test_a_record_names_its_world_when_it_has_one(tmp_path):
+    path = tmp_path / "run.json"
+    start(path).write(path)
+    assert "world" not in json.loads(path.read_text()) and RunRecord.read(path).world is None
+    record = RunRecord.resume(path, command="bhr demo", seed=0, quick=True, robot="sim", plan={}, world="random:4")
+    record.write(path)
+    assert json.loads(path.read_text())["world"] == "random:4" and RunRecord.read(path) == record
+
+
 def test_a_later_invocation_continues_the_record(tmp_path):
     path = tmp_path / "run.json"
     first = start(path)

@@ -197,3 +197,62 @@ def test_demo_refuses_a_world_on_the_real_robot_or_a_bad_world(tmp_path: Path, c
     bad.write_text(yaml.safe_dump({"world": {"servos": {1: {"joint": "tail"}}}}))
     assert bhr_main(["demo", "--world", str(bad), "--out", str(tmp_path)]) == 2
     assert "world.servos.1.joint: unknown joint 'tail'" in capsys.readouterr().err
+
+
+class _FakeGraph:
+    """Records what start_robot starts; ax12_sim "serves" at once by writing its port file."""
+
+    def __init__(self, work_dir: Path) -> None:
+        self.work_dir = work_dir
+        self.started: dict[str, dict] = {}
+
+    def start(self, executable: str, params: dict):
+        self.started[executable] = params
+        if executable == "ax12_sim":
+            Path(params["port_file"]).write_text("/dev/pts/99\n")
+        return type("Child", (), {"alive": lambda self: True, "name": executable})()
+
+
+def test_start_robot_gives_the_world_to_the_simulator_and_the_camera_only(tmp_path: Path) -> None:
+    from bhr_ws.robot import start_robot
+
+    world = random_world(2)
+    graph = _FakeGraph(tmp_path)
+    start_robot(graph, scene="crawl", seed=7, world=world, world_dir=tmp_path / "run" / "world")
+    folder = tmp_path / "run" / "world"
+    assert graph.started["ax12_sim"]["config"] == str(folder / worlds.SIM_FILE)
+    camera = graph.started["camera"]
+    assert camera["robot_description"] == str(folder / worlds.BUILD_FILE)
+    assert camera["sim_config"] == str(folder / worlds.SIM_FILE)
+    assert camera["noise_sigma"] == world.realism.noise_sigma and camera["seed"] == 7
+    assert set(graph.started["dynamixel_driver"]) == {"port", "use_sim_time"}  # the belief: config/robot.yaml
+    assert load_world(folder / worlds.WORLD_FILE).sim == world.sim
+    plain = _FakeGraph(tmp_path / "plain")
+    (tmp_path / "plain").mkdir()
+    start_robot(plain, scene="crawl")
+    assert "config" not in plain.started["ax12_sim"] and "robot_description" not in plain.started["camera"]
+    with pytest.raises(ValueError, match="real robot"):
+        start_robot(_FakeGraph(tmp_path), robot="real", world=world)
+
+
+def test_the_demo_scores_stage_1_against_its_world(tmp_path: Path) -> None:
+    from bhr_ws.pipeline import DemoOptions, simulated_truth
+
+    assert simulated_truth(DemoOptions(out=tmp_path, world=load_world(EXAMPLE))) == [[1, 4, 6], [2, 3, 5]]
+    assert simulated_truth(DemoOptions(out=tmp_path)) == [[1, 3, 5], [2, 4, 6]]
+    assert DemoOptions(out=tmp_path).world_dir == tmp_path / "world"
+
+
+def test_demo_takes_a_world_and_a_continued_run_keeps_it(tmp_path: Path, monkeypatch) -> None:
+    from bhr_ws import pipeline
+
+    seen = []
+    monkeypatch.setattr(pipeline, "run_demo", lambda options, argv: seen.append(options) or 0)
+    run = tmp_path / "run"
+    assert bhr_main(["demo", "--world", "random:4", "--out", str(run), "--stage", "1"]) == 0
+    assert seen[-1].world.overlay == random_world(4).overlay
+    random_world(4).write(run / "world")  # as run_demo records it
+    assert bhr_main(["demo", "--out", str(run), "--stage", "2"]) == 0
+    assert seen[-1].world.name == "random:4"
+    assert bhr_main(["demo", "--out", str(tmp_path / "fresh"), "--stage", "1"]) == 0
+    assert seen[-1].world is None
