@@ -333,10 +333,11 @@ def load_world(spec: str | Path) -> World:
     path = Path(text)
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise WorldError(f"{path}: cannot read the world overlay ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise WorldError(f"{path}: not valid YAML ({exc})") from None
+    except (OSError, yaml.YAMLError) as exc:
+        why = (
+            f"cannot read the world overlay ({exc.strerror})" if isinstance(exc, OSError) else f"not valid YAML ({exc})"
+        )
+        raise WorldError(f"{path}: {why}") from None
     return world_from_overlay(data, str(path))
 
 

@@ -83,16 +83,23 @@ def test_a_malformed_overlay_names_the_key(body: dict, key: str) -> None:
         world_from_overlay({"world": body}, "bad.yaml")
 
 
-def test_unreadable_or_unknown_specs_fail_clearly(tmp_path: Path) -> None:
-    with pytest.raises(WorldError, match="cannot read the world overlay"):
-        load_world(tmp_path / "missing.yaml")
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("world: [unclosed\n")
-    with pytest.raises(WorldError, match="not valid YAML"):
-        load_world(bad)
-    bad.write_text("sim: {}\n")
-    with pytest.raises(WorldError, match="one top-level key 'world'"):
-        load_world(bad)
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (None, "missing.yaml: cannot read the world overlay"),
+        ("world: [unclosed\n", "not valid YAML"),
+        ("sim: {}\n", "one top-level key 'world'"),
+    ],
+)
+def test_an_unreadable_overlay_file_fails_clearly(tmp_path: Path, text: str | None, message: str) -> None:
+    path = tmp_path / "missing.yaml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(WorldError, match=message):
+        load_world(path)
+
+
+def test_an_unknown_random_spec_says_what_is_expected() -> None:
     with pytest.raises(WorldError, match="random:N"):
         load_world("random:x")
 

@@ -326,16 +326,20 @@ class SimServo:
                 break
         self._refresh_state()
 
+    def _rest(self) -> bool:
+        """Nothing drives the shaft (limp, or inside the dead band): it stays, unloaded; returns True (at rest)."""
+        self.velocity = 0.0
+        self.load = 0.0
+        self._stall_s = 0.0
+        if self._overload and self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD == 0:
+            self._overload = False
+        return True
+
     def _step(self, dt: float) -> bool:
         """One physics step; returns True when the servo is at rest and will stay so."""
         lo, hi = self.stop_ticks
         if self._limp():
-            self.velocity = 0.0
-            self.load = 0.0
-            self._stall_s = 0.0
-            if self._overload and self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD == 0:
-                self._overload = False
-            return True
+            return self._rest()
         torque_limit = self.get(ADDR_TORQUE_LIMIT, 2) / 1023.0
         vmax = self._max_speed()
         goal = float(self.get(ADDR_GOAL_POSITION, 2))
@@ -351,12 +355,7 @@ class SimServo:
             err = goal - p0
             if self.dead_band_ticks > 0 and abs(err) <= self.dead_band_ticks:
                 # Inside the play of the position loop nothing drives the shaft: it rests where it is.
-                self.velocity = 0.0
-                self.load = 0.0
-                self._stall_s = 0.0
-                if self._overload and self.table[ADDR_ALARM_SHUTDOWN] & ERR_OVERLOAD == 0:
-                    self._overload = False
-                return True
+                return self._rest()
             if abs(err) / self.time_constant_s <= vmax:
                 # Inside the linear region the lag is integrated exactly.
                 p1 = goal - err * math.exp(-dt / self.time_constant_s)
