@@ -227,19 +227,25 @@ def test_in_process_sim_publishes_states_and_clock(ros_graph):
     assert 1.5 < ratio < 2.5
 
 
-def test_the_driver_reads_a_worlds_rewired_mirrored_servo(ros_graph, tmp_path):
-    """ax12_sim in a world (bhr_ws.worlds): the driver, with the belief's joint table, reads what the world wired."""
-    from bhr_ws.worlds import SIM_FILE, world_from_overlay
+def test_the_robot_in_a_world_reads_its_rewired_mirrored_servo(ros_graph, tmp_path):
+    """start_robot in a world (bhr_ws.worlds): the driver, with the belief's joint table, reads what the world
+    wired; the camera renders the world's build from its power-on pose."""
+    from sensor_msgs.msg import Image
+
+    from bhr_ws.robot import start_robot
+    from bhr_ws.worlds import world_from_overlay
 
     # Servo 1 (the belief's r_shoulder_pitch) turns the left elbow, mounted mirrored, at 15 deg at power-on.
     servos = {1: {"joint": "l_elbow", "mirrored": True, "initial_deg": 15.0}, 6: {"joint": "r_shoulder_pitch"}}
-    world = world_from_overlay({"world": {"name": "rewired", "servos": servos}})
-    folder = world.write(tmp_path / "world")
+    build = {"camera": {"tilt_deg": 28.0}}
+    world = world_from_overlay({"world": {"name": "rewired", "servos": servos, "build": build}})
     truth = ros_graph.probe.subscribe("sim/joint_states", JointState)
-    port = start_sim(ros_graph, tmp_path, config=str(folder / SIM_FILE))
-    ros_graph.start("dynamixel_driver", {"port": port})
+    images = ros_graph.probe.subscribe("camera/image_raw", Image)
+    start_robot(ros_graph, scene="crawl", world=world, world_dir=tmp_path / "world")
     read = positions_by_name(wait_states(ros_graph).messages[-1])
     physical = positions_by_name(truth.wait(1, 30)[-1])
     assert math.degrees(read["r_shoulder_pitch"]) == pytest.approx(-15.0, abs=0.3)
     assert math.degrees(physical["l_elbow"]) == pytest.approx(15.0, abs=0.3)  # held at the tick it read
     assert read["l_elbow"] == pytest.approx(0.0, abs=0.006)
+    assert images.wait(1, 30)[0].width == 640
+    assert (tmp_path / "world" / "world.yaml").is_file()
