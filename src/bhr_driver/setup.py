@@ -14,6 +14,7 @@ setup(
         # The robot description and node parameters live in the workspace's config/ folder;
         # installing them here lets `ros2 run` find them through the ament index.
         ("share/" + package_name + "/config", sorted(glob("../../config/*.yaml"))),
+        ("share/" + package_name + "/config/worlds", sorted(glob("../../config/worlds/*.yaml"))),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
