@@ -15,6 +15,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <!-- Recorder, bag replay and datasets (bags.py, recorder_node.py, player.py, datasets.py); stage 2's
        limits.yaml and limit_points.yaml. -->
   <exec_depend>python3-yaml</exec_depend>

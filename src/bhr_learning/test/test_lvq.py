@@ -75,3 +75,32 @@ def test_overlapping_classes_make_lvq1_run_away_and_it_is_flagged():
     assert np.abs(r.weights).max() > 1e3 * np.abs(x).max()
     separable = train_lvq1(*two_classes(), 4, epochs=20, rate=0.05, restarts=3, seed=0)
     assert not separable.diverged.any()
+
+
+def test_pulls_by_hand():
+    # Class 0: samples 0 (twice), so its prototype starts at 0; class 1: samples 2 and 3, its prototype
+    # starts at 2 or 3. Rate 0.5, one epoch. A class-0 sample sits on its prototype (no move); a class-1
+    # sample is nearer to the class-1 prototype (inside [2, 3]) than to 0, which moves halfway towards it:
+    # from 2, visiting 3 then 2: 2.5 -> 2.25, visiting 2 then 3: 2 -> 2.5; from 3: 3 -> 2.5 or 2.5 -> 2.75.
+    x = np.array([[0.0], [0.0], [2.0], [3.0]])
+    y = np.array([0, 0, 1, 1])
+    fast = train_lvq1(x, y, 2, epochs=1, rate=0.5, restarts=8, seed=0)
+    np.testing.assert_array_equal(fast.weights[:, 0, 0], 0.0)
+    assert set(fast.weights[:, 1, 0].tolist()) <= {2.25, 2.5, 2.75}
+    for r in range(8):
+        w, _ = lvq1_reference(x, y, 2, epochs=1, rate=0.5, rng=np.random.default_rng([0, r]))
+        np.testing.assert_array_equal(fast.weights[r], w)
+
+
+@pytest.mark.parametrize("prototypes", [30, 320])
+def test_compiled_training_equals_the_reference_on_stage1_sized_networks(prototypes):
+    # Six joint columns and overlapping classes as in the sweep; 320 prototypes take the path that skips
+    # distances which cannot change the winner (lvq.REMEMBER_FROM): the networks must still be the reference's.
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(400, 6))
+    y = (x[:, 0] + 0.5 * rng.normal(size=400) > 0).astype(int) + 2 * (x[:, 3] > 0.3)
+    fast = train_lvq1(x, y, prototypes, epochs=6, rate=0.01, restarts=2, seed=11)
+    for r in range(2):
+        w, labels = lvq1_reference(x, y, prototypes, epochs=6, rate=0.01, rng=np.random.default_rng([11, r]))
+        np.testing.assert_array_equal(fast.labels[r], labels)
+        np.testing.assert_array_equal(fast.weights[r], w)

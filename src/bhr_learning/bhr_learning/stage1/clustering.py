@@ -13,6 +13,8 @@ and its singular values would count the points, not the clusters.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 __all__ = [
@@ -177,16 +179,29 @@ def silhouette_score(points: np.ndarray, labels: np.ndarray) -> float:
 
 
 def silhouette_curve(
-    points: np.ndarray, ks: range | list[int] = range(2, 26), *, seed: int = 0, n_init: int = 10
+    points: np.ndarray,
+    ks: range | list[int] = range(2, 26),
+    *,
+    seed: int = 0,
+    n_init: int = 10,
+    labels: Mapping[int, np.ndarray] | None = None,
 ) -> dict[int, float]:
     """Mean silhouette of the k-means clustering for each k (the study's Figure 29).
+
+    ``labels`` may hold the clusterings already made (k -> ``kmeans(points, k, seed=seed, n_init=n_init).labels``).
 
     Returns
     -------
     dict
         k -> mean silhouette score.
     """
-    return {int(k): silhouette_score(points, kmeans(points, int(k), seed=seed, n_init=n_init).labels) for k in ks}
+    known = labels or {}
+    return {
+        int(k): silhouette_score(
+            points, known[int(k)] if int(k) in known else kmeans(points, int(k), seed=seed, n_init=n_init).labels
+        )
+        for k in ks
+    }
 
 
 def choose_k(curve: dict[int, float]) -> int:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -209,17 +209,29 @@ class BodySchema:
 
 
 def fixation_classes(fix: np.ndarray, ks: Sequence[int], seed: int, k_max_sv: int) -> dict[str, Any]:
-    """The silhouette curve over ``ks``, its k, and the similarity matrix's singular values and their k."""
-    curve = silhouette_curve(fix, list(ks), seed=seed)
+    """The silhouette curve over ``ks``, its k, the similarity matrix's singular values and their k, and the
+    k-means labels of every k (``labels``: the LVQ's targets)."""
+    labels = {int(k): kmeans(fix, int(k), seed=seed).labels for k in ks}
+    curve = silhouette_curve(fix, list(ks), seed=seed, labels=labels)
     k = choose_k(curve)
     values, k_sv = singular_value_estimate(fix, k_max=k_max_sv)
-    return {"silhouette_curve": curve, "k": k, "silhouette": curve[k], "singular_values": values, "k_sv": k_sv}
+    return {
+        "silhouette_curve": curve,
+        "k": k,
+        "silhouette": curve[k],
+        "singular_values": values,
+        "k_sv": k_sv,
+        "labels": labels,
+    }
 
 
-def _lvq_targets(fix: np.ndarray, ks: Sequence[int], seed: int) -> tuple[np.ndarray, list[int]]:
-    """k-means targets per restart: ``(R, N)`` labels for the listed k (cached per k)."""
-    cache: dict[int, np.ndarray] = {}
-    for k in set(ks):
+def _lvq_targets(
+    fix: np.ndarray, ks: Sequence[int], seed: int, known: Mapping[int, np.ndarray] | None = None
+) -> tuple[np.ndarray, list[int]]:
+    """k-means targets per restart: ``(R, N)`` labels for the listed k (``known`` labels reused, one k-means per
+    other k)."""
+    cache = dict(known or {})
+    for k in set(ks) - set(cache):
         cache[k] = kmeans(fix, k, seed=seed).labels
     return np.stack([cache[k] for k in ks]), list(ks)
 
@@ -237,8 +249,12 @@ def study_networks(
     rate: float,
     methods: Sequence[str] = METHODS,
     lvq_dtype: type = np.float64,
+    class_labels: Mapping[int, np.ndarray] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Train the study's networks on one data set; joint-column weights and what the readouts need."""
+    """Train the study's networks on one data set; joint-column weights and what the readouts need.
+
+    ``class_labels`` (k -> k-means labels of ``fix`` with ``seed``, e.g. :func:`fixation_classes`' ``labels``)
+    saves the LVQ's clusterings."""
     out: dict[str, dict[str, Any]] = {}
     units = grid[0] * grid[1]
     if "SOM" in methods:
@@ -253,7 +269,7 @@ def study_networks(
         jobs.append(("LVQS", [k_silhouette] * restarts))
     if jobs:
         all_ks = [k for _, ks in jobs for k in ks]
-        targets, _ = _lvq_targets(fix, all_ks, seed)
+        targets, _ = _lvq_targets(fix, all_ks, seed, class_labels)
         # Both LVQ variants in one batch: the per-step cost is shared.
         lvq = train_lvq1(
             x_std[:, :n_joints],

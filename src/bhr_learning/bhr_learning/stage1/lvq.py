@@ -10,8 +10,10 @@ at random samples of their class.
 
 LVQ1 diverges when the classes overlap in joint space, as fixation classes do: a network that grows past
 :data:`DIVERGED_FACTOR` times the data's radius or overflows is flagged (:attr:`LVQResult.diverged`), never
-repaired. :func:`train_lvq1` trains a set of restarts at once (``(restarts, prototypes, d)``);
-:func:`lvq1_reference` is the plain per-sample loop the fast path is tested against.
+repaired. :func:`train_lvq1` trains a set of restarts at once (``(restarts, prototypes, d)``) in a compiled
+loop (numba: the steps depend on each other, so numpy cannot batch them) that gives the same networks as
+:func:`lvq1_reference`, the plain per-sample loop it is tested against; on large networks it skips the
+distances that cannot change the winner (see :func:`_lvq1_epoch`).
 See docs/design.md, "Stage 1: babbling to a body schema".
 """
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 __all__ = ["DIVERGED_FACTOR", "LVQResult", "allocate_prototypes", "lvq1_reference", "predict", "train_lvq1"]
@@ -121,6 +124,132 @@ def predict(weights: np.ndarray, labels: np.ndarray, x: np.ndarray) -> np.ndarra
     return out[0] if single else out
 
 
+#: How many of a sample's nearest prototypes are remembered for its next visit (see :func:`_lvq1_epoch`).
+NEAREST = 8
+#: Networks with fewer prototypes than this compute every distance at every step (cheaper than bookkeeping).
+REMEMBER_FROM = 300
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_minimum(dist):  # pragma: no cover - compiled
+    """``numpy.argmin``: the first minimum, or the first NaN if there is one."""
+    c = 0
+    best = dist[0]
+    if best != best:
+        return 0
+    for p in range(1, dist.shape[0]):
+        v = dist[p]
+        if v != v:
+            return p
+        if v < best:
+            best = v
+            c = p
+    return c
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest(dist, order, value):  # pragma: no cover - compiled
+    """The ``len(order)`` smallest distances sorted (ties in prototype order) into ``order``/``value``; the
+    count kept, or -1 - p when distance ``p`` is NaN (the winner then, as for ``numpy.argmin``)."""
+    size = order.shape[0]
+    kept = 0
+    for p in range(dist.shape[0]):
+        v = dist[p]
+        if v != v:
+            return -1 - p
+        if kept < size or v < value[size - 1]:
+            i = min(kept, size - 1)
+            while i > 0 and v < value[i - 1]:
+                value[i] = value[i - 1]
+                order[i] = order[i - 1]
+                i -= 1
+            value[i] = v
+            order[i] = p
+            kept = min(kept + 1, size)
+    return kept
+
+
+@numba.njit(cache=True, nogil=True)
+def _lvq1_epoch(columns, rows, labels, x, y, orders, rate, moved, snapshot, near, bound, slack, dist):
+    """One LVQ1 epoch of every restart, in place: the per-sample rule of :func:`lvq1_reference`, compiled.
+
+    The prototypes are held twice, ``columns`` (R, d, P) for the distances to all of them and ``rows``
+    (R, P, d) for one at a time; samples ``x`` (R, N, d), visited in ``orders`` (R, N). Squared distances
+    are summed over the coordinates in order (as numpy sums fewer than 8 terms), so the winners are the
+    reference's. Distances are not recomputed where they cannot matter: ``near`` (R, N, K) keeps each
+    sample's K nearest prototypes from its last full computation and ``bound`` (R, N) a lower bound on its
+    distance to every other prototype (-inf: none); ``moved`` (R, P) is the path length each prototype has
+    moved, ``snapshot`` (R, P) the same when the previous epoch began (every sample's last visit came
+    after it). When the nearest of the K is nearer, by a relative ``slack``, than the bound less the
+    farthest any prototype has moved since, it is the winner; otherwise every distance is computed.
+    """
+    n_r, d, p_count = columns.shape
+    k = near.shape[2]
+    order = np.empty(k + 1, dtype=np.int64)
+    value = np.empty(k + 1, dtype=np.float64)
+    for r in range(n_r):
+        start = moved[r].copy()
+        drift = 0.0
+        for p in range(p_count):
+            drift = max(drift, moved[r, p] - snapshot[r, p])
+        for s in range(orders.shape[1]):
+            n = orders[r, s]
+            xn = x[r, n]
+            c = -1
+            floor = bound[r, n] - drift
+            if k > 0 and floor > 0.0:
+                best = np.inf
+                for i in range(k):
+                    p = near[r, n, i]
+                    if p < 0:
+                        break
+                    v = 0.0
+                    for j in range(d):
+                        diff = rows[r, p, j] - xn[j]
+                        v += diff * diff
+                    if not v >= 0.0:  # NaN
+                        c = -1
+                        break
+                    if v < best or (v == best and p < c):
+                        best = v
+                        c = p
+                if c >= 0 and np.sqrt(best) * (1.0 + slack) >= floor * (1.0 - slack):
+                    c = -1
+                if c >= 0:
+                    bound[r, n] = floor
+            if c < 0:
+                for p in range(p_count):
+                    dist[p] = 0.0
+                for j in range(d):
+                    xj = xn[j]
+                    for p in range(p_count):
+                        diff = columns[r, j, p] - xj
+                        dist[p] += diff * diff
+                if k == 0:
+                    c = _first_minimum(dist)
+                else:
+                    kept = _nearest(dist, order, value)
+                    if kept < 0:
+                        c = -1 - kept
+                        bound[r, n] = -np.inf
+                    else:
+                        c = order[0]
+                        for i in range(k):
+                            near[r, n, i] = order[i] if i < kept else -1
+                        bound[r, n] = np.sqrt(value[k]) if kept > k else np.inf
+            step = rate if labels[r, c] == y[r, n] else -rate
+            gap = 0.0
+            for j in range(d):
+                diff = xn[j] - rows[r, c, j]
+                gap += diff * diff
+                new = rows[r, c, j] + step * diff
+                rows[r, c, j] = new
+                columns[r, j, c] = new
+            moved[r, c] += rate * np.sqrt(gap)
+            drift = max(drift, moved[r, c] - snapshot[r, c])
+        snapshot[r] = start
+
+
 def train_lvq1(
     x: np.ndarray,
     y: np.ndarray,
@@ -155,9 +284,9 @@ def train_lvq1(
     seed : int
         Base seed.
     dtype : numpy dtype
-        Arithmetic of the training loop: ``float64`` (default; equals :func:`lvq1_reference`) or
-        ``float32`` (half the memory traffic per step, about twice as fast on large networks; the
-        prototypes differ from float64 by rounding only).
+        Arithmetic of the training loop: ``float64`` (default; the same networks as :func:`lvq1_reference`
+        for fewer than 8 input columns, where numpy sums the squares in order) or ``float32`` (less memory
+        traffic; the prototypes differ from float64 by rounding).
 
     Returns
     -------
@@ -177,32 +306,26 @@ def train_lvq1(
     rngs = [np.random.default_rng([seed, r]) for r in range(n_r)]
     labels = np.stack([allocate_prototypes(ys_all[r], int(n_prototypes)) for r in range(n_r)])  # (R, P)
     w0 = np.stack([_initial(xs_all[r], ys_all[r], labels[r], rngs[r]) for r in range(n_r)])  # (R, P, d)
-    # Prototypes stored as (R, d, P): the nearest-prototype scores of all restarts are then one stacked
-    # BLAS product x (1, d) @ w (d, P) per restart, the fastest layout measured for this step.
-    wt = np.ascontiguousarray(w0.transpose(0, 2, 1), dtype=dtype)
-    rows = np.arange(n_r)
-    norms = (wt * wt).sum(1)  # (R, P), kept up to date: one prototype per restart changes per step
-    rate_up, rate_down = np.asarray(rate, dtype=dtype), np.asarray(-rate, dtype=dtype)
-    two = np.asarray(2.0, dtype=dtype)
+    rows = np.ascontiguousarray(w0, dtype=dtype)  # (R, P, d)
+    columns = np.ascontiguousarray(w0.transpose(0, 2, 1), dtype=dtype)  # (R, d, P)
+    xs = np.ascontiguousarray(xs_all, dtype=dtype)
+    ys = np.ascontiguousarray(ys_all, dtype=np.int64)
+    lab = np.ascontiguousarray(labels, dtype=np.int64)
+    p_count = rows.shape[1]
+    remembered = NEAREST if p_count >= REMEMBER_FROM else 0
+    moved = np.zeros((n_r, p_count))
+    snapshot = np.zeros((n_r, p_count))
+    near = np.full((n_r, n, remembered), -1, dtype=np.int64)
+    bound = np.full((n_r, n), -np.inf)
+    # The bound's margin for rounding: far above the distances' relative error in the training arithmetic.
+    slack = 1e4 * float(np.finfo(dtype).eps)
+    scratch = np.empty(p_count, dtype=dtype)
     # A diverging codebook overflows (float32 first); it is flagged afterwards, not an error here.
     with np.errstate(over="ignore", invalid="ignore"):
         for _ in range(int(epochs)):
-            orders = np.stack([rng.permutation(n) for rng in rngs])  # (R, N)
-            xs_epoch = np.ascontiguousarray(
-                np.take_along_axis(xs_all, orders[:, :, None], 1).transpose(1, 0, 2), dtype=dtype
-            )
-            ys_epoch = np.ascontiguousarray(np.take_along_axis(ys_all, orders, 1).T)  # (N, R)
-            for s in range(n):
-                xs = xs_epoch[s]  # (R, d): each restart's own next sample
-                # Nearest prototype: argmin |w|^2 - 2 w.x (|x|^2 is common to all prototypes).
-                score = norms - two * np.matmul(xs[:, None, :], wt)[:, 0, :]
-                c = score.argmin(1)
-                wc = wt[rows, :, c]  # (R, d)
-                sign = np.where(labels[rows, c] == ys_epoch[s], rate_up, rate_down)
-                wc = wc + sign[:, None] * (xs - wc)
-                wt[rows, :, c] = wc
-                norms[rows, c] = (wc * wc).sum(1)
-    w = np.ascontiguousarray(wt.transpose(0, 2, 1), dtype=np.float64)
+            orders = np.stack([rng.permutation(n) for rng in rngs])  # (R, N), drawn as lvq1_reference draws
+            _lvq1_epoch(columns, rows, lab, xs, ys, orders, dtype(rate), moved, snapshot, near, bound, slack, scratch)
+    w = np.asarray(rows, dtype=np.float64)
     centre = xs_all.mean(1, keepdims=True)
     radius = np.sqrt(((xs_all - centre) ** 2).sum(-1)).max(1)  # (R,)
     with np.errstate(over="ignore", invalid="ignore"):

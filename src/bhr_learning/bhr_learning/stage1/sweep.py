@@ -30,7 +30,6 @@ from bhr_learning.stage1.body_schema import (
     study_score,
     weight_correlation,
 )
-from bhr_learning.stage1.clustering import kmeans
 from bhr_learning.stage1.learn import (
     METHODS,
     Progress,
@@ -245,6 +244,7 @@ def _sweep_one(
             seed=seed,
             rate=0.01,
             lvq_dtype=lvq_dtype,
+            class_labels=classes["labels"],
         )
         for method, net in nets.items():
             corr = weight_correlation(net["joints"])
@@ -297,7 +297,7 @@ def _sweep_one(
     }
     # The study's LVQS example (Figure 33, Table 2): one 7 x 7 network, long training.
     say(progress, f"{name}: LVQS example, 7x7, {lvqs_example_epochs} epochs")
-    targets = kmeans(fix, classes["k"], seed=seed).labels
+    targets = classes["labels"][classes["k"]]
     lvqs = train_lvq1(x_std[:, :n], targets, 49, epochs=lvqs_example_epochs, rate=0.01, seed=seed, dtype=lvq_dtype)
     corr = weight_correlation(lvqs.weights[0])
     ex["LVQS_example"] = {
