@@ -10,14 +10,17 @@ Prints:
 - LVQ: ``bhr_learning.stage1.lvq.train_lvq1`` (50 restarts in one batch) next to the plain per-sample numpy
   reference (``lvq1_reference``); seconds per trained network and the ratio;
 - the whole Figure-34 sweep (SOM, LVQ, LVQS x 5 grids x 50 restarts x 2 data sets, 100 epochs) wall time,
-  with its table of mean scores beside the study's claim, and where the figures went;
+  next to the time the per-sample references (``lvq1_reference``, MiniSom) would take for the same networks,
+  timed in this run on one network per grid for a few epochs and scaled to the sweep's count, with its table
+  of mean scores beside the study's claim, and where the figures went;
 - the success rate of ``learn_body_schema`` (the readout it picks) over ``--seeds`` seeds x 2 designs x 3
   wirings (default; left arm = ids 1, 2, 5; left servos mirrored), on full 20 x 100 sessions with the
   geometric fixation plus drift (fast), and on ``--image-seeds`` seeds with the rendered-image egomotion.
 
 No asserts. Uses 2 cores (BLAS and the sweep's 2 worker processes). Run:
 ``.venv/bin/python benchmarks/stage1_sweep.py [--out DIR] [--estimator ransac|truth] [--seeds 10]``
-(about 20-40 minutes on a quiet 2-core machine; ``--quick`` for a short smoke run).
+(about 20-40 minutes on a quiet 2-core machine; ``--sweep-only`` stops after the sweep; ``--quick`` for a
+short smoke run).
 """
 
 from __future__ import annotations
@@ -110,6 +113,46 @@ def bench_lvq(x: np.ndarray, y: np.ndarray, prototypes: int, epochs: int, restar
     )
 
 
+def reference_sweep_seconds(
+    x_std: np.ndarray,
+    labels: np.ndarray,
+    grids,
+    restarts: int,
+    epochs: int,
+    lvqs_epochs: int,
+    datasets: int,
+    workers: int,
+    sample_epochs: int,
+) -> float:
+    """Seconds the per-sample references would take for the sweep's networks (timed, then scaled).
+
+    Per grid: ``lvq1_reference`` (one network, ``sample_epochs`` epochs) for each of the LVQ and LVQS
+    restarts, and MiniSom (one map, ``sample_epochs`` epochs of its online rule) for each SOM restart; the
+    7x7 LVQS example's long training; all per data set, spread over ``workers`` processes as the sweep is.
+    """
+    from minisom import MiniSom
+
+    n = x_std.shape[1] - 2
+    total = 0.0
+    for grid in grids:
+        units = grid[0] * grid[1]
+        seconds, _ = timed(
+            lambda units=units: lvq1_reference(
+                x_std[:, :n], labels, max(units, 15), epochs=sample_epochs, rng=np.random.default_rng([0, 0])
+            )
+        )
+        total += seconds / sample_epochs * epochs * 2 * restarts
+        som = MiniSom(grid[0], grid[1], x_std.shape[1], sigma=max(grid) / 2, learning_rate=0.5, random_seed=0)
+        som.random_weights_init(x_std)
+        seconds, _ = timed(lambda som=som: som.train(x_std, sample_epochs * len(x_std), random_order=True))
+        total += seconds / sample_epochs * epochs * restarts
+    seconds, _ = timed(
+        lambda: lvq1_reference(x_std[:, :n], labels, 49, epochs=sample_epochs, rng=np.random.default_rng([0, 0]))
+    )
+    total += seconds / sample_epochs * lvqs_epochs
+    return total * datasets / max(1, min(workers, datasets))
+
+
 def success_rates(seeds: int, estimator: str, trials: int, steps: int) -> dict:
     table = {}
     for design in ("study", "independent"):
@@ -149,6 +192,7 @@ def main() -> None:
     parser.add_argument("--image-seeds", type=int, default=1, help="seeds with the rendered-image egomotion")
     parser.add_argument("--restarts", type=int, default=50)
     parser.add_argument("--quick", action="store_true", help="tiny settings (a smoke run of the script)")
+    parser.add_argument("--sweep-only", action="store_true", help="stop after the Figure-34 sweep")
     parser.add_argument("--data-cache", type=Path, default=None, help="folder to keep the two sessions in")
     args = parser.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="bhr-stage1-sweep-"))
@@ -208,7 +252,19 @@ def main() -> None:
     )
     print(
         f"  sweep wall time {seconds:.0f} s (per data set, in parallel: "
-        f"{', '.join(f'{k} {v:.0f} s' for k, v in summary['seconds'].items())})"
+        f"{', '.join(f'{k} {v:.0f} s' for k, v in summary['seconds'].items())})",
+        flush=True,
+    )
+    reference = reference_sweep_seconds(
+        x_std, labels, grids, restarts, epochs, lvqs_epochs, len(datasets), 2, sample_epochs=1 if args.quick else 2
+    )
+    study_size = restarts == 50 and len(grids) == 5 and epochs == 100 and len(datasets) == 2
+    print(
+        f"  the per-sample references (lvq1_reference, MiniSom) for the same networks, timed in this run on one "
+        f"network per grid and scaled, on 2 processes: {reference:.1f} s -> the sweep is {reference / seconds:.1f}x "
+        f"faster ({'the study size' if study_size else 'not the study size'}: {restarts} restarts, "
+        f"{len(grids)} grids, {epochs} epochs, {len(datasets)} data sets)",
+        flush=True,
     )
     gnames = [f"{g[0]}x{g[1]}" for g in grids]
     print(f"  mean study score (chance 0.40; the study: {summary['study']['figure34_claim']}):")
@@ -218,6 +274,9 @@ def main() -> None:
             row = " ".join(f"{entry['figure34'][m][g]['mean']:6.2f}" for g in gnames)
             div = " ".join(f"{entry['figure34'][m][g]['diverged']:2d}" for g in gnames)
             print(f"  {name:12s} {m:6s} {row}   (diverged LVQ1 networks per grid: {div})")
+            unable = {entry["network_effects"][m][g].get("unable") for g in gnames} - {None}
+            effects = " ".join(f"{entry['network_effects'][m][g]['mean']:6.2f}" for g in gnames)
+            print(f"  {'':12s} {m:6s} network effects {effects}" + (f"   ({unable.pop()})" if unable else ""))
         readouts = ", ".join(f"{k} {v['score']:.2f}" for k, v in entry["readouts"].items())
         print(f"  {name:12s} readouts vs truth: {readouts}")
         schema = entry["body_schema"]
@@ -227,6 +286,9 @@ def main() -> None:
             f"singular values k = {entry['clustering']['k_singular_values']}"
         )
 
+    if args.sweep_only:
+        print(f"figures and numbers in {out}")
+        return
     print(f"success rate of the body schema over seeds (full {trials} x {steps} sessions):")
     rates = {"truth+drift": success_rates(args.seeds, "truth", trials, steps)}
     if args.image_seeds:

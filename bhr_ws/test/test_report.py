@@ -384,6 +384,15 @@ def test_table3_and_figure34_verdicts_by_hand(tmp_path):
     assert 'v-not-matched">not matched</span>' in figure36[:2000]
     figure34 = page[page.index("Figure 34: do the networks") :]
     assert 'v-matched">matched</span> study: LVQ/LVQS mean 0.95, SOM 0.30' in figure34
+    # A readout the sweep marks as structurally unable is labelled with the reason, not shown as a score.
+    why = "structurally unable: the view targets are the means of k = 2 fixation classes"
+    header = rows[0] + ",network_effects_unable"
+    labelled = [header] + [r + (f",{why}" if ",LVQS," in r else ",") for r in rows[1:]]
+    (sweep / "figure34.csv").write_text("\n".join(labelled) + "\n")
+    figure34 = render_report(tmp_path)
+    figure34 = figure34[figure34.index("Figure 34: do the networks") :]
+    assert "LVQS network effects: " + why in figure34
+    assert figure34.count(">unable<") == 2
 
 
 def test_figures_follow_the_imitated_motions(tmp_path):

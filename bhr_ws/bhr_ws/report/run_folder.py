@@ -345,6 +345,7 @@ class RunFolder:
                             "restarts": rec.get("restarts", "?"),
                             "abs": as_float(rec.get("abs_corr_mean")),
                             "effects": as_float(rec.get("network_effects_mean")),
+                            "effects_unable": rec.get("network_effects_unable") or None,
                             "diverged": rec.get("diverged", "?"),
                         }
                     )
@@ -368,6 +369,10 @@ class RunFolder:
                             "effects": as_float(
                                 (entry.get("network_effects") or {}).get(method, {}).get(grid, {}).get("mean")
                             ),
+                            "effects_unable": (entry.get("network_effects") or {})
+                            .get(method, {})
+                            .get(grid, {})
+                            .get("unable"),
                             "diverged": s.get("diverged", "?"),
                         }
                     )

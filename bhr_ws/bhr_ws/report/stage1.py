@@ -414,11 +414,21 @@ def _figure34(run: RunFolder, entries, datasets, truth, truth_source) -> Markup:
                 div = f", {r['diverged']} diverged" if str(r["diverged"]) not in ("0", "?") else ""
                 cells.append((f"{r['mean']:.2f} ± {r['std']:.2f}{div}", cls))
             rows.append(cells)
+        unable: dict[str, str] = {}
         for label, key in (("|corr| readout", "abs"), ("network effects", "effects")):
             for m in methods:
                 vals = [by[(m, g)][key] if (m, g) in by else None for g in grids]
-                if any(v is not None for v in vals):
-                    rows.append([f"{m}, {label}", *(num(v, 2) for v in vals)])
+                if not any(v is not None for v in vals):
+                    continue
+                cells = []
+                for g, v in zip(grids, vals, strict=True):
+                    why = by[(m, g)].get("effects_unable") if key == "effects" and (m, g) in by else None
+                    if why:
+                        unable.setdefault(m, why)
+                        cells.append(("unable", "chance"))
+                    else:
+                        cells.append(num(v, 2))
+                rows.append([f"{m}, {label}", *cells])
         restarts = {str(r["restarts"]) for r in recs}
         schema = (entries.get(name) or {}).get("body_schema") if isinstance(entries, dict) else None
         schema_text = ""
@@ -435,6 +445,8 @@ def _figure34(run: RunFolder, entries, datasets, truth, truth_source) -> Markup:
             )
         )
         body.append(table(["method", *grids], rows, cls="fig34"))
+        for m, why in unable.items():
+            body.append(tag("p", f"{m} network effects: {why}, so this readout cannot separate two arms."))
         if schema_text:
             body.append(tag("p", schema_text.strip()))
         avg = {m: sum(v) / len(v) for m, v in means.items() if v}

@@ -123,3 +123,23 @@ def test_curvature_finds_the_limbs_whatever_the_mounting(mirrored):
 def test_curvature_is_not_identifiable_from_the_studys_babbling():
     q, view, trial = synthetic_view(design="study")
     assert quadratic_effects(q, view, trial).curvature_identifiable < 0.05
+
+
+def test_two_fixation_classes_give_a_rank_one_network_map_which_the_sweep_labels():
+    # LVQ prototypes stand for their class's mean fixation point: with two classes the targets take two
+    # values, the affine fit maps every joint onto the line through them, and all effects are parallel.
+    from bhr_learning.stage1.learn import class_fixation
+    from bhr_learning.stage1.sweep import _effects_unable, _rank
+
+    rng = np.random.default_rng(0)
+    fix = rng.normal(size=(200, 2))
+    targets = (fix[:, 0] > 0).astype(int)
+    joints = rng.normal(size=(12, 6))
+    labels = np.repeat([0, 1], 6)
+    j = network_effects(joints, class_fixation(fix, targets, labels))
+    assert j.shape == (2, 6) and _rank(j) == 1
+    np.testing.assert_allclose(np.abs(cosine_similarity(j)), 1.0, atol=1e-9)
+    assert "k = 2 fixation classes" in _effects_unable(1, [2, 2])
+    three = (fix[:, 0] > 0).astype(int) + (fix[:, 1] > 0.5)
+    assert _rank(network_effects(joints, class_fixation(fix, three, np.repeat([0, 1, 2], 4)))) == 2
+    assert _effects_unable(2, [3]) is None

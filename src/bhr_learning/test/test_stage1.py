@@ -150,3 +150,9 @@ def test_a_small_sweep_writes_every_figure_and_table(sessions, tmp_path):
     ind = saved["datasets"]["independent"]
     assert ind["body_schema"]["score"] == 1.0
     assert 0.0 <= summary["datasets"]["study"]["figure34"]["LVQ"]["3x3"]["mean"] <= 1.0
+    # The network-effects readout says when it cannot separate two arms (LVQS with the silhouette's k = 2).
+    for name, entry in saved["datasets"].items():
+        lvqs = entry["network_effects"]["LVQS"]["3x3"]
+        if entry["clustering"]["k_silhouette"] == 2:
+            assert lvqs["rank"] == 1 and "k = 2 fixation classes" in lvqs["unable"], name
+        assert {r["network_effects_unable"] for r in rows if r["dataset"] == name and r["method"] == "SOM"} == {""}

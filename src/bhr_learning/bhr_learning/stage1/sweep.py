@@ -162,6 +162,30 @@ def _grid_name(grid: Sequence[int]) -> str:
     return f"{int(grid[0])}x{int(grid[1])}"
 
 
+def _rank(matrix: np.ndarray) -> int:
+    """Numerical rank of a map (singular values above 1e-9 of the largest)."""
+    sv = np.linalg.svd(np.asarray(matrix, dtype=float), compute_uv=False)
+    return int((sv > 1e-9 * sv.max()).sum()) if sv.size and np.isfinite(sv).all() and sv.max() > 0 else 0
+
+
+def _effects_unable(rank: int, ks: Sequence[int] | None) -> str | None:
+    """Why the network-effects readout cannot separate two arms (None when it can, in principle).
+
+    The readout groups the joints by the signed cosine of their columns of the fitted map ``J``; with a
+    rank-1 ``J`` every column is parallel, every cosine is +-1 and the grouping follows the columns' signs
+    only. An LVQ prototype's view target is its class's mean fixation point, so ``k`` classes span at most
+    ``k - 1`` dimensions: ``k = 2`` (the silhouette's k on these sessions) always gives rank 1.
+    """
+    if rank > 1:
+        return None
+    if ks is not None and len(ks) and max(ks) <= 2:
+        return (
+            f"structurally unable: the view targets are the means of k = {max(ks)} fixation classes, so the "
+            f"joints-to-view map has rank k - 1 = 1 (every joint's effect parallel, cosines +-1)"
+        )
+    return f"structurally unable: the joints-to-view map has rank {rank} (every joint's effect parallel, cosines +-1)"
+
+
 def _data_readouts(d: BabblingData) -> dict[str, dict[str, Any]]:
     """The data-level readouts of one data set, scored against its truth (reporting only)."""
     q, fix, truth = d.joints, d.fixation, d.truth_limbs
@@ -274,9 +298,12 @@ def _sweep_one(
                 "mean_converged": float(scores[~diverged].mean()) if (~diverged).any() else float("nan"),
             }
             entry["abs_correlation"][method][g] = {"mean": float(abs_scores.mean()), "std": float(abs_scores.std())}
+            rank = max((_rank(e) for e in eff if e is not None), default=0)
             entry["network_effects"][method][g] = {
                 "mean": float(np.nanmean(eff_scores)) if np.isfinite(eff_scores).any() else float("nan"),
                 "std": float(np.nanstd(eff_scores)) if np.isfinite(eff_scores).any() else float("nan"),
+                "rank": rank,
+                "unable": _effects_unable(rank, net.get("ks")),
             }
             if g == "7x7" or (method not in ex and grid == tuple(grids[0])):
                 ex[method] = {
@@ -446,6 +473,7 @@ def _write_sweep_files(
                 "network_effects_mean",
                 "diverged",
                 "mean_converged",
+                "network_effects_unable",
             ]
         )
         for name in names:
@@ -465,6 +493,7 @@ def _write_sweep_files(
                             f"{e['network_effects'][m][g]['mean']:.4f}",
                             s["diverged"],
                             f"{s['mean_converged']:.4f}",
+                            e["network_effects"][m][g].get("unable") or "",
                         ]
                     )
     (out / "figure34.json").write_text(
