@@ -88,7 +88,8 @@ class SweepDataset:
     clustering: dict[str, Any]
     #: Per method and grid: mean, std and per-restart study scores, diverged networks (Figure 34).
     figure34: dict[str, dict[str, Any]]
-    #: The same test on ``|corr|``, and the network-effects readout, per method and grid (mean, std).
+    #: The same test on ``|corr|``, and the network-effects readout, per method and grid (mean, std; for the
+    #: readout also the map's rank and ``unable``: why it cannot separate two arms, or None).
     abs_correlation: dict[str, dict[str, Any]]
     network_effects: dict[str, dict[str, Any]]
     #: Data-level ``effects[...]`` and ``curvature[...]`` readouts: limbs, score, row score, margin, matrix.
@@ -362,7 +363,8 @@ def run_sweep(
     correlation of the trained weight vectors' joint columns must be a motor of the same arm; the fraction
     of rows that pass), against the truth of the simulated world each data set came from. Beside it: the
     same test on ``|corr|``, the network-effects readout (SOM: the map from the weight vectors' joint
-    columns to their fixation columns; LVQ: from the prototypes to their class's mean fixation point), the
+    columns to their fixation columns; LVQ: from the prototypes to their class's mean fixation point, which
+    with k = 2 classes is a rank-1 map and is labelled structurally unable to separate two arms), the
     data-level ``effects`` and ``curvature`` readouts, and the body schema ``learn_body_schema`` writes.
 
     Parameters
