@@ -30,7 +30,6 @@ from bhr_learning.stage1.body_schema import (
     study_score,
     weight_correlation,
 )
-from bhr_learning.stage1.clustering import kmeans
 from bhr_learning.stage1.learn import (
     METHODS,
     Progress,
@@ -89,7 +88,8 @@ class SweepDataset:
     clustering: dict[str, Any]
     #: Per method and grid: mean, std and per-restart study scores, diverged networks (Figure 34).
     figure34: dict[str, dict[str, Any]]
-    #: The same test on ``|corr|``, and the network-effects readout, per method and grid (mean, std).
+    #: The same test on ``|corr|``, and the network-effects readout, per method and grid (mean, std; for the
+    #: readout also the map's rank and ``unable``: why it cannot separate two arms, or None).
     abs_correlation: dict[str, dict[str, Any]]
     network_effects: dict[str, dict[str, Any]]
     #: Data-level ``effects[...]`` and ``curvature[...]`` readouts: limbs, score, row score, margin, matrix.
@@ -161,6 +161,30 @@ def read_sweep_summary(path: str | Path) -> SweepSummary:
 
 def _grid_name(grid: Sequence[int]) -> str:
     return f"{int(grid[0])}x{int(grid[1])}"
+
+
+def _rank(matrix: np.ndarray) -> int:
+    """Numerical rank of a map (singular values above 1e-9 of the largest)."""
+    sv = np.linalg.svd(np.asarray(matrix, dtype=float), compute_uv=False)
+    return int((sv > 1e-9 * sv.max()).sum()) if sv.size and np.isfinite(sv).all() and sv.max() > 0 else 0
+
+
+def _effects_unable(rank: int, ks: Sequence[int] | None) -> str | None:
+    """Why the network-effects readout cannot separate two arms (None when it can, in principle).
+
+    The readout groups the joints by the signed cosine of their columns of the fitted map ``J``; with a
+    rank-1 ``J`` every column is parallel, every cosine is +-1 and the grouping follows the columns' signs
+    only. An LVQ prototype's view target is its class's mean fixation point, so ``k`` classes span at most
+    ``k - 1`` dimensions: ``k = 2`` (the silhouette's k on these sessions) always gives rank 1.
+    """
+    if rank > 1:
+        return None
+    if ks is not None and len(ks) and max(ks) <= 2:
+        return (
+            f"structurally unable: the view targets are the means of k = {max(ks)} fixation classes, so the "
+            f"joints-to-view map has rank k - 1 = 1 (every joint's effect parallel, cosines +-1)"
+        )
+    return f"structurally unable: the joints-to-view map has rank {rank} (every joint's effect parallel, cosines +-1)"
 
 
 def _data_readouts(d: BabblingData) -> dict[str, dict[str, Any]]:
@@ -245,6 +269,7 @@ def _sweep_one(
             seed=seed,
             rate=0.01,
             lvq_dtype=lvq_dtype,
+            class_labels=classes["labels"],
         )
         for method, net in nets.items():
             corr = weight_correlation(net["joints"])
@@ -274,9 +299,12 @@ def _sweep_one(
                 "mean_converged": float(scores[~diverged].mean()) if (~diverged).any() else float("nan"),
             }
             entry["abs_correlation"][method][g] = {"mean": float(abs_scores.mean()), "std": float(abs_scores.std())}
+            rank = max((_rank(e) for e in eff if e is not None), default=0)
             entry["network_effects"][method][g] = {
                 "mean": float(np.nanmean(eff_scores)) if np.isfinite(eff_scores).any() else float("nan"),
                 "std": float(np.nanstd(eff_scores)) if np.isfinite(eff_scores).any() else float("nan"),
+                "rank": rank,
+                "unable": _effects_unable(rank, net.get("ks")),
             }
             if g == "7x7" or (method not in ex and grid == tuple(grids[0])):
                 ex[method] = {
@@ -297,7 +325,7 @@ def _sweep_one(
     }
     # The study's LVQS example (Figure 33, Table 2): one 7 x 7 network, long training.
     say(progress, f"{name}: LVQS example, 7x7, {lvqs_example_epochs} epochs")
-    targets = kmeans(fix, classes["k"], seed=seed).labels
+    targets = classes["labels"][classes["k"]]
     lvqs = train_lvq1(x_std[:, :n], targets, 49, epochs=lvqs_example_epochs, rate=0.01, seed=seed, dtype=lvq_dtype)
     corr = weight_correlation(lvqs.weights[0])
     ex["LVQS_example"] = {
@@ -335,7 +363,8 @@ def run_sweep(
     correlation of the trained weight vectors' joint columns must be a motor of the same arm; the fraction
     of rows that pass), against the truth of the simulated world each data set came from. Beside it: the
     same test on ``|corr|``, the network-effects readout (SOM: the map from the weight vectors' joint
-    columns to their fixation columns; LVQ: from the prototypes to their class's mean fixation point), the
+    columns to their fixation columns; LVQ: from the prototypes to their class's mean fixation point, which
+    with k = 2 classes is a rank-1 map and is labelled structurally unable to separate two arms), the
     data-level ``effects`` and ``curvature`` readouts, and the body schema ``learn_body_schema`` writes.
 
     Parameters
@@ -446,6 +475,7 @@ def _write_sweep_files(
                 "network_effects_mean",
                 "diverged",
                 "mean_converged",
+                "network_effects_unable",
             ]
         )
         for name in names:
@@ -465,6 +495,7 @@ def _write_sweep_files(
                             f"{e['network_effects'][m][g]['mean']:.4f}",
                             s["diverged"],
                             f"{s['mean_converged']:.4f}",
+                            e["network_effects"][m][g].get("unable") or "",
                         ]
                     )
     (out / "figure34.json").write_text(
