@@ -260,9 +260,8 @@ def simulate_babbling(
                 fixation_truth[i] = frame.fixation
                 step = tracker.update(frame.image)
                 transforms[i] = step.transform
-                a = step.transform
-                theta += math.atan2(a[1, 0] - a[0, 1], a[0, 0] + a[1, 1])
                 rows[i, -2:] = tracker.fixation
+                theta = tracker.rotation  # what the egomotion node publishes on egomotion/rotation
             rotation[i] = theta
             clock.advance(period)
             if progress is not None:

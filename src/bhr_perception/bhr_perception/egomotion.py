@@ -4,9 +4,11 @@ Per frame: Shi-Tomasi corners detected per grid cell (``grid_cols`` x ``grid_row
 Lucas-Kanade from the previous frame with a forward-backward check (``fb_threshold_px``), a global motion
 model fitted to the tracks (``ransac``, the default: affine RANSAC at 3 px, then again at
 ``refine_threshold_px`` over its inliers; ``lstsq``, the study's pseudo-inverse; ``homography``), and the
-fixation point carried by it, ``f' = A f + b``, from ``(0, 0)``. The ``egomotion`` node publishes it on
-``egomotion/fixation``. A frame whose motion cannot be trusted is *skipped and counted*: the fixation stays,
-and the last good frame stays the reference (up to ``max_consecutive_skips`` frames).
+fixation point carried by it, ``f' = A f + b``, from ``(0, 0)``; beside it the accumulated in-plane rotation
+of the view (:func:`in_plane_rotation` of each applied map, summed). The ``egomotion`` node publishes them on
+``egomotion/fixation`` and ``egomotion/rotation``. A frame whose motion cannot be trusted is *skipped and
+counted*: the fixation and rotation stay, and the last good frame stays the reference (up to
+``max_consecutive_skips`` frames).
 
 Coordinates: pixels with the origin at the top-left pixel's centre, x right, y down; the fixation point is
 relative to the image centre ``(width / 2, height / 2)``, so a map ``p' = A p + t`` fitted in pixels acts on it
@@ -21,7 +23,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-__all__ = ["ESTIMATORS", "EgomotionStep", "EgomotionTracker", "to_gray"]
+__all__ = ["ESTIMATORS", "EgomotionStep", "EgomotionTracker", "in_plane_rotation", "to_gray"]
 
 #: Valid estimator names (see :class:`EgomotionTracker`).
 ESTIMATORS = ("ransac", "lmeds", "lstsq", "homography")
@@ -209,8 +211,10 @@ class EgomotionTracker:
     # ----------------------------------------------------------------------------------------- state
 
     def reset(self) -> None:
-        """Forget the reference frame and features, put the fixation back at (0, 0), zero the counters."""
+        """Forget the reference frame and features, put the fixation back at (0, 0) and the rotation at 0, zero the
+        counters."""
         self._fixation = np.zeros(2)
+        self._rotation = 0.0
         self._reference: np.ndarray | None = None
         self._points = np.empty((0, 1, 2), np.float32)
         self._consecutive_skips = 0
@@ -218,13 +222,24 @@ class EgomotionTracker:
         self.counters = EgomotionCounters()
 
     def recentre(self) -> None:
-        """Put the fixation back at (0, 0) and keep tracking (the features and counters stay)."""
+        """Put the fixation back at (0, 0) and the rotation at 0, and keep tracking (the features and counters
+        stay)."""
         self._fixation = np.zeros(2)
+        self._rotation = 0.0
 
     @property
     def fixation(self) -> tuple[float, float]:
         """The fixation point in pixels relative to the image centre (x right, y down)."""
         return float(self._fixation[0]), float(self._fixation[1])
+
+    @property
+    def rotation(self) -> float:
+        """In-plane rotation of the view since the start or the last reset / recentre (rad, x-axis towards y).
+
+        The sum of :func:`in_plane_rotation` over the applied frames' maps (skipped frames add nothing).
+        With y down, a positive angle means the image content turned clockwise as seen on screen.
+        """
+        return self._rotation
 
     @property
     def features(self) -> np.ndarray:
@@ -283,6 +298,7 @@ class EgomotionTracker:
             return self._skip(gray, tracked, inliers, "non-finite fixation", f"{new_fixation}")
 
         self._fixation = new_fixation
+        self._rotation += in_plane_rotation(centred)
         self.counters.applied += 1
         self._consecutive_skips = 0
         # Only tracks consistent with the camera's motion go on: points on independent movers leave.
@@ -425,6 +441,27 @@ class EgomotionTracker:
         unshift = np.array([[1.0, 0.0, -w / 2.0], [0.0, 1.0, -h / 2.0], [0.0, 0.0, 1.0]])
         centred = unshift @ matrix @ shift
         return centred / centred[2, 2] if centred[2, 2] != 0 else centred
+
+
+def in_plane_rotation(transform: np.ndarray) -> float:
+    """The rotation angle of the similarity nearest to a frame's map (rad, x-axis towards y-axis).
+
+    ``atan2(a10 - a01, a00 + a11)`` of the map's linear part ``A``: the angle of the similarity (rotation times
+    scale) nearest to ``A`` in the least-squares sense, exact when ``A`` is one.
+
+    Parameters
+    ----------
+    transform : numpy.ndarray
+        ``(2, 2)``, ``(2, 3)`` or ``(3, 3)`` map (an :attr:`EgomotionStep.transform`); only its top-left
+        ``2 x 2`` block is used.
+
+    Returns
+    -------
+    float
+        The angle in ``(-pi, pi]``.
+    """
+    a = np.asarray(transform, dtype=float)
+    return math.atan2(a[1, 0] - a[0, 1], a[0, 0] + a[1, 1])
 
 
 def _affine_pinv(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:

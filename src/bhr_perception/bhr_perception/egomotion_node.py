@@ -1,13 +1,18 @@
-"""The ``egomotion`` node: the head camera's fixation point for stage 1, on ``egomotion/fixation``.
+"""The ``egomotion`` node: the head camera's egomotion for stage 1 (``egomotion/fixation``, ``egomotion/rotation``).
 
-Subscribes ``camera/image_raw`` (RELIABLE, depth 5, as the camera publishes it) and publishes one
-geometry_msgs/PointStamped per image: x, y = the fixation point in pixels relative to where it started
-(x right, y down), z = 0, with the image's own header (same stamp, so consumers pair it with the joint
-states of the capture time). A skipped frame (no texture, too few inliers, a degenerate fit) still
-publishes, with the fixation where it was; skips are counted, logged at most every
-``skip_log_period_s`` and reported on ``diagnostics``. ``~/reset`` (std_srvs/Trigger) re-centres the
-fixation at (0, 0). The science is in :mod:`bhr_perception.egomotion`; this module converts messages and
-parameters at the edges.
+Subscribes ``camera/image_raw`` (RELIABLE, depth 5, as the camera publishes it) and publishes per image, both
+with the image's own header (same stamp, so consumers pair them with the joint states of the capture time):
+
+- ``egomotion/fixation`` (geometry_msgs/PointStamped): x, y = the fixation point in pixels relative to where
+  it started (x right, y down), z = 0;
+- ``egomotion/rotation`` (geometry_msgs/Vector3Stamped): z = the accumulated in-plane rotation of the view
+  in rad (x-axis towards y-axis, :attr:`~bhr_perception.egomotion.EgomotionTracker.rotation`); x = y = 0,
+  the rotations about the image axes are not estimated.
+
+A skipped frame (no texture, too few inliers, a degenerate fit) still publishes, with the fixation and
+rotation where they were; skips are counted, logged at most every ``skip_log_period_s`` and reported on
+``diagnostics``. ``~/reset`` (std_srvs/Trigger) re-centres the fixation at (0, 0) and the rotation at 0.
+The science is in :mod:`bhr_perception.egomotion`; this module converts messages and parameters at the edges.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
@@ -88,6 +93,7 @@ class EgomotionNode(Node):
             raise StartupError(f"invalid egomotion parameters: {exc}") from exc
 
         self._fixation_pub = self.create_publisher(PointStamped, "egomotion/fixation", 10)
+        self._rotation_pub = self.create_publisher(Vector3Stamped, "egomotion/rotation", 10)
         self.create_subscription(Image, "camera/image_raw", self._on_image, IMAGE_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.diagnostics = DiagnosticsPublisher(self, diag_period, self._health)
@@ -108,7 +114,7 @@ class EgomotionNode(Node):
             step = self.tracker.update(gray)
         except ValueError as exc:
             # The frame size changed (a camera restarted at another resolution): start again from here.
-            self.get_logger().error(f"{exc}; tracking restarts, fixation re-centred")
+            self.get_logger().error(f"{exc}; tracking restarts, fixation and rotation re-centred")
             self.tracker.reset()
             step = self.tracker.update(gray)
         self._last_inliers = step.inliers
@@ -122,13 +128,19 @@ class EgomotionNode(Node):
         out.header = msg.header
         out.point.x, out.point.y = self.tracker.fixation
         self._fixation_pub.publish(out)
+        rotation = Vector3Stamped()
+        rotation.header = msg.header
+        rotation.vector.z = self.tracker.rotation
+        self._rotation_pub.publish(rotation)
         self._busy_s += time.perf_counter() - start
 
     def _on_reset(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        x, y = self.tracker.fixation
+        (x, y), theta = self.tracker.fixation, self.tracker.rotation
         self.tracker.recentre()
         response.success = True
-        response.message = f"fixation re-centred at (0, 0) (was ({x:.2f}, {y:.2f}))"
+        response.message = (
+            f"fixation re-centred at (0, 0) (was ({x:.2f}, {y:.2f})), rotation at 0 (was {theta:.4f} rad)"
+        )
         self.get_logger().info(response.message)
         return response
 
@@ -151,6 +163,7 @@ class EgomotionNode(Node):
             "mean_ms_per_frame": round(1000.0 * self._busy_s / max(counters.frames, 1), 2),
             "fixation_x": round(self.tracker.fixation[0], 3),
             "fixation_y": round(self.tracker.fixation[1], 3),
+            "rotation_rad": round(self.tracker.rotation, 5),
         }
         values.update({f"skipped: {reason}": n for reason, n in counters.skip_reasons.items()})
         return [Status("tracker", "camera/image_raw", level, message, values)]

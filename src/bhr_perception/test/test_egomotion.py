@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from skimage import data
 
-from bhr_perception.egomotion import ESTIMATORS, EgomotionTracker, _affine_pinv, to_gray
+from bhr_perception.egomotion import ESTIMATORS, EgomotionTracker, _affine_pinv, in_plane_rotation, to_gray
 
 W, H = 640, 480
 CENTRE = np.array([W / 2.0, H / 2.0])
@@ -197,6 +197,51 @@ def test_recentre_and_reset():
     assert tracker.fixation == (0.0, 0.0)
     tracker.reset()
     assert tracker.counters.frames == 0 and tracker.fixation == (0.0, 0.0)
+
+
+# --- the in-plane rotation of the view -------------------------------------------------------------------------
+
+
+def test_in_plane_rotation_of_a_map_is_its_angle_x_towards_y():
+    assert in_plane_rotation(_rotation(3.0)) == pytest.approx(math.radians(3.0), abs=1e-12)
+    assert in_plane_rotation(1.2 * _rotation(-40.0)[:2]) == pytest.approx(math.radians(-40.0), abs=1e-12)
+    assert in_plane_rotation(np.eye(3)) == 0.0
+
+
+@pytest.mark.parametrize("degrees", [3.0, -2.0])
+def test_a_rotated_image_gives_its_angle(degrees):
+    tracker = EgomotionTracker()
+    tracker.update(view(BASE, np.eye(3)))
+    tracker.update(view(BASE, about_centre(_rotation(degrees))))
+    assert tracker.rotation == pytest.approx(math.radians(degrees), abs=2e-4)
+
+
+def test_rotation_accumulates_over_the_frames_through_movers_and_noise():
+    rng = np.random.default_rng(5)
+    # A steady turn of 0.3 deg per frame under the random small motions: 18 deg in all.
+    steps = [about_centre(_rotation(0.3)) @ step for step in affine_steps(rng, 60)]
+    frames, _ = sequence(BASE, steps, rng, noise=2.0, movers=2)
+    truth = sum(in_plane_rotation(step) for step in steps)  # about-centre similarities: the angles add
+    tracker = EgomotionTracker()
+    for frame in frames:
+        tracker.update(frame)
+    print(f"accumulated rotation {tracker.rotation:.5f} rad, truth {truth:.5f} rad")
+    assert tracker.rotation == pytest.approx(truth, abs=4e-3)  # seeds 0-5: within 1.4e-3 rad
+
+
+def test_rotation_stays_over_a_skip_and_resets_with_the_fixation():
+    tracker = EgomotionTracker()
+    tracker.update(view(BASE, np.eye(3)))
+    tracker.update(view(BASE, about_centre(_rotation(2.0))))
+    before = tracker.rotation
+    assert tracker.update(np.full((H, W), 128, np.uint8)).skipped
+    assert tracker.rotation == before
+    tracker.recentre()
+    assert tracker.rotation == 0.0
+    tracker.update(view(BASE, about_centre(_rotation(3.0))))  # still the 2-degree frame's reference
+    assert tracker.rotation == pytest.approx(math.radians(1.0), abs=2e-4)
+    tracker.reset()
+    assert tracker.rotation == 0.0
 
 
 def test_same_frames_same_result():
