@@ -1,4 +1,4 @@
-# Parameters of the egomotion node (stage 1: the head camera's fixation point; see docs/design.md).
+# Parameters of the egomotion node (stage 1: the head camera's fixation point and image rotation; see docs/design.md).
 egomotion:
   ros__parameters:
     estimator: ransac           # ransac | lmeds | lstsq (the study's pseudo-inverse, no outlier rejection) | homography

@@ -3,10 +3,11 @@
 The babbler is first checked alone, against a probe standing in for the driver (commands inside the limits,
 smooth, trial boundaries, exit 0). Then the whole graph runs faster than real time under sim time
 (``dynamixel_driver port:=sim real_time_factor:=2 publish_clock:=true``, every other node ``use_sim_time``),
-the recorder keeps ``joint_states``, ``egomotion/fixation`` and ``babble/trial``, and ``learner stage1`` turns
-the bag into ``body_schema.yaml``, on a robot whose servo ids are permuted in the simulated world: the schema
-must follow the wiring. The default wiring runs in the quick demo (tests/test_demo.py), which also checks the
-learner node's services and that the node and the CLI learn the same schema.
+the recorder keeps ``joint_states``, ``egomotion/fixation``, ``egomotion/rotation`` and ``babble/trial``, and
+``learner stage1`` turns the bag (image rotation included) into ``body_schema.yaml``, on a robot whose servo
+ids are permuted in the simulated world: the schema must follow the wiring. The default wiring runs in the
+quick demo (tests/test_demo.py), which also checks the learner node's services and that the node and the CLI
+learn the same schema.
 
 Real time factor 2 (not 4): on the shared 2-core machine, at 4x the driver's bus cycles and the camera's
 renders fall behind (joint_states gaps of 0.5 s of sim time were measured) and a quarter of the rows lose
@@ -27,6 +28,7 @@ from std_msgs.msg import Bool, Int32, String
 
 from bhr_driver.node_utils import PROGRESS_QOS
 from bhr_driver.robot_model import RobotDescription, find_config
+from bhr_learning.learner import read_babbling_data
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
 from bhr_ws.graph import find_executable
 from bhr_ws.progress import wait_exit
@@ -135,7 +137,7 @@ def babbling_session(graph, bag: Path, sim_config: Path | None = None, trials: i
     graph.start("dynamixel_driver", driver)
     graph.start("camera", {"source": "sim", "scene": "crawl", "rate_hz": CAMERA_HZ, **sim_time})
     graph.start("egomotion", sim_time)
-    topics = ["joint_states", "egomotion/fixation", "babble/trial"]
+    topics = ["joint_states", "egomotion/fixation", "egomotion/rotation", "babble/trial"]
     recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **sim_time})
     # wait_subscribers 1: the first trial starts only once the recorder listens to babble/trial.
     babbling = {"design": "independent", "trials": trials, "steps": STEPS, "wait_subscribers": 1}
@@ -146,18 +148,30 @@ def babbling_session(graph, bag: Path, sim_config: Path | None = None, trials: i
 
 
 def check_recording(bag: Path, trials: int) -> None:
-    """The bag holds every trial boundary and nearly every step of every trial."""
+    """The bag holds every trial boundary, the image rotation with the fixation's stamps, and nearly every step of
+    every trial."""
     from bhr_learning.bags import open_bag
     from bhr_learning.datasets import babbling_dataset
 
     with open_bag(bag) as reader:
         markers = [msg.data for _, msg in reader.decoded(["/babble/trial"])]
+        fixation_stamps = {_stamp(msg) for _, msg in reader.decoded(["/egomotion/fixation"])}
+        rotations = [(_stamp(msg), msg.vector) for _, msg in reader.decoded(["/egomotion/rotation"])]
     assert markers == [*range(trials), -1]
+    # One rotation per frame, stamped like its fixation (the image's capture time); only z is estimated.
+    assert len({stamp for stamp, _ in rotations} & fixation_stamps) >= 0.9 * len(fixation_stamps) > 0
+    assert all(v.x == 0.0 and v.y == 0.0 for _, v in rotations)
+    assert max(abs(v.z) for _, v in rotations) > 0.0  # the crawling torso rolls the head camera
     rows = babbling_dataset(bag, period_s=0.125)
+    assert rows.columns[-3:] == ("x", "y", "rotation"), rows.columns
     per_trial = np.bincount(rows.groups[rows.groups >= 0], minlength=trials)
     # Rows drop where a stream has a gap longer than the alignment tolerance: on the shared 2-core machine a
     # starved driver or camera loses up to half a trial's rows (measured: 14 of 40 at load average 9).
     assert per_trial.min() >= STEPS // 4, f"rows per trial {per_trial.tolist()}\n{rows.report}"
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 def learn(bag: Path, out: Path) -> subprocess.CompletedProcess:
@@ -201,6 +215,10 @@ def test_stage1_on_a_robot_wired_differently(ros_graph, tmp_path):
     bag = babbling_session(ros_graph, tmp_path / "babbling", sim_config, trials=20)
     check_recording(bag, 20)
     run = learn(bag, tmp_path / "stage1")
+    # The learner read the image rotation too: it learned from it and handed it on in babbling_data.csv.
+    assert "view x, y, rotation" in run.stdout, run.stdout
+    table = read_babbling_data(tmp_path / "stage1" / "babbling_data.csv")
+    assert table.has_rotation and np.abs(table.rotation).max() > 0.0
     found, truth = learned_and_true_limbs(tmp_path / "stage1", sim_config)
     assert truth == [[1, 2, 5], [3, 4, 6]]
     assert found == truth, f"learned limbs {found}, simulated wiring {truth}\n{run.stdout}"

@@ -209,8 +209,8 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
             bag = run / "bags" / bag_name
             if bag.exists():
                 shutil.rmtree(bag)  # a repeated --stage 1 into the same folder records afresh
-            topics = ["joint_states", "egomotion/fixation", "babble/trial"]
-            recorder = start_recorder(graph, bag, topics, timing, f"recorder_{bag_name}", topics[:2])
+            topics = ["joint_states", "egomotion/fixation", "egomotion/rotation", "babble/trial"]
+            recorder = start_recorder(graph, bag, topics, timing, f"recorder_{bag_name}", topics[:3])
             babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": options.seed}
             name = f"babbler_{design}"
             relay = ProgressRelay.follow(graph.probe, name, BABBLER_MILESTONES, emit, f"  babbler ({design}): ")
@@ -253,15 +253,16 @@ def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: S
         return {"skipped": "the real robot's wiring is not known to the scoring"}
     datasets = {}
     for design, bag in bags.items():
-        dataset, rows, trial = load_babbling_rows(bag, TrainingOptions(seed=options.seed))
-        names = list(dataset.columns[:-2])
+        _, table = load_babbling_rows(bag, TrainingOptions(seed=options.seed))
+        names = list(table.joint_names)
         datasets[design] = BabblingData(
-            X=rows,
-            trial=trial,
+            X=table.X,
+            trial=table.trial,
             motor_ids=_motor_ids(names),
             truth_limbs=truth,
             joint_names=names,
-            info={"source": str(bag), "design": design, "rows": len(rows)},
+            image_rotation=table.rotation,
+            info={"source": str(bag), "design": design, "rows": len(table.rows)},
         )
     emit(
         f"stage 1: the study's Figure-34 sweep: SOM, LVQ, LVQS x {len(plan.sweep_grids)} grids x "

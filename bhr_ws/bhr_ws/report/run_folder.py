@@ -301,14 +301,14 @@ class RunFolder:
         return self._typed("body_schema.yaml", "1", read_body_schema, (ValueError,))
 
     def babbling_fixations(self) -> tuple[list[tuple[float, float]], int] | None:
-        """The fixation points of ``babbling_data.csv`` (its last two columns) and its number of trials."""
+        """The fixation points of ``babbling_data.csv`` and its number of trials."""
         rel = "babbling_data.csv"
         table = self._typed(rel, "1", read_babbling_data, (ValueError,))
         if table is None:
             return None
         if not len(table.rows):
             raise SectionError(f"{rel}: no rows")
-        points = [(float(x), float(y)) for x, y in table.rows[:, -2:]]
+        points = [(float(x), float(y)) for x, y in table.fixation]
         return points, len(np.unique(table.trial))
 
     def correlation_matrix(self, rel: str) -> tuple[list[int], list[list[float]]] | None:

@@ -5,7 +5,8 @@ column names) and a :class:`DatasetReport` (what was kept, dropped and skipped):
 
 - :func:`babbling_dataset` (stage 1): ``[q1..q6, x, y]`` with a trial id, one row per babbling period from each
   trial's start (``trial_topic``, default ``babble/trial``: an integer message whose ``data`` is the trial id,
-  its bag time the start; or explicit ``trials``), from ``joint_states`` and ``egomotion/fixation``;
+  its bag time the start; or explicit ``trials``), from ``joint_states`` and ``egomotion/fixation``, and a
+  ``rotation`` column from ``egomotion/rotation`` when the bag has it;
 - :func:`exploration_dataset` (stage 2): one row per frame that saw every marker: joint angles, loads
   (effort) and ``[x, y, s]`` per colour (``markers``: ImageMarker, ``ns`` colour, ``position``, ``scale``);
 - :func:`marker_trajectories` (stage 3): marker trajectories split at ``segment_topic`` (String: a motion's
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from bhr_learning.bags import BagError, BagReader
 
 __all__ = [
     "ALIGNMENT_RULES",
+    "ROTATION_COLUMN",
     "TIME_SOURCES",
     "Alignment",
     "Dataset",
@@ -44,6 +46,8 @@ __all__ = [
 ]
 
 ALIGNMENT_RULES = ("nearest", "linear", "hold")
+#: The stage 1 column of the view's accumulated in-plane rotation (rad), when the bag has it.
+ROTATION_COLUMN = "rotation"
 TIME_SOURCES = ("header", "receive")
 
 
@@ -292,15 +296,22 @@ def _joint_series(
     return series
 
 
-def _point_series(
-    reader: BagReader, topic: str, time_source: str, report: DatasetReport
+def _stamped_series(
+    reader: BagReader,
+    topic: str,
+    time_source: str,
+    report: DatasetReport,
+    fields: Callable[[Any], Sequence[float]],
+    width: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    items = []
+    """Times ``(m,)`` and ``fields(msg)`` ``(m, width)`` of a stamped topic's messages, in time order."""
+    times, rows = [], []
     for raw, msg in _decoded(reader, topic, report):
-        t = _stamp(msg) if time_source == "header" else raw.timestamp
-        items.append((t, float(msg.point.x), float(msg.point.y)))
-    items.sort(key=lambda r: r[0])
-    return np.array([r[0] for r in items], dtype=np.int64), np.array([r[1:] for r in items], dtype=float).reshape(-1, 2)
+        times.append(_stamp(msg) if time_source == "header" else raw.timestamp)
+        rows.append([float(v) for v in fields(msg)])
+    order = np.argsort(np.array(times, dtype=np.int64), kind="stable")
+    values = np.array(rows, dtype=float).reshape(len(rows), width)
+    return np.array(times, dtype=np.int64)[order], values[order]
 
 
 def _marker_frames(
@@ -402,10 +413,11 @@ def babbling_dataset(
     trials: Sequence[tuple[int, int]] | None = None,
     joint_topic: str = "joint_states",
     fixation_topic: str = "egomotion/fixation",
+    rotation_topic: str | None = "egomotion/rotation",
     namespace: str = "/",
     time_source: str = "header",
 ) -> Dataset:
-    """Stage 1 data matrix: one row ``[q1..q6, x, y]`` per babbling step, with the trial id as group.
+    """Stage 1 data matrix: one row ``[q1..q6, x, y(, rotation)]`` per babbling step, with the trial id as group.
 
     Parameters
     ----------
@@ -425,6 +437,10 @@ def babbling_dataset(
         Explicit trial starts on the bag's timeline.
     joint_topic, fixation_topic : str
         Topic names (relative names are taken in ``namespace``).
+    rotation_topic : str or None
+        geometry_msgs/Vector3Stamped topic whose ``vector.z`` is the view's accumulated in-plane rotation
+        (rad), sampled like the fixation. Optional: a bag without it (older bags, a robot whose egomotion
+        does not publish it) gives no ``rotation`` column, and the report says so. None: never read.
     namespace : str
         Namespace of the robot's topics.
     time_source : str
@@ -433,7 +449,7 @@ def babbling_dataset(
     Returns
     -------
     Dataset
-        Columns ``[*joint_names, "x", "y"]``.
+        Columns ``[*joint_names, "x", "y"]``, then ``"rotation"`` when the bag has ``rotation_topic``.
     """
     _choice("time source", time_source, TIME_SOURCES)
     if not period_s > 0:
@@ -458,7 +474,7 @@ def babbling_dataset(
         if not starts:
             raise DatasetError(f"{reader.path}: no trial starts (topic {trial_topic} or trials=)")
         series = _joint_series(reader, jt, names, time_source, report)
-        fix_t, fix_xy = _point_series(reader, ft, time_source, report)
+        fix_t, fix_xy = _stamped_series(reader, ft, time_source, report, lambda m: (m.point.x, m.point.y), 2)
         data_end = min(min(s.times[-1] for s in series.values()), fix_t[-1] if len(fix_t) else 0)
         period = round(period_s * 1e9)
         rows, groups = [], []
@@ -474,8 +490,20 @@ def babbling_dataset(
         q, missing = _joint_columns(series, row_t, alignment, jt, "position")
         xy, ok = align(row_t, fix_t, fix_xy, alignment)
         missing[f"no {ft} ({alignment.describe()})"] = ~ok
+        blocks, columns = [q, xy], [*names, "x", "y"]
+        rt = _topic(rotation_topic, namespace) if rotation_topic else None
+        if rt is not None and rt in reader.topics and reader.topics[rt].count > 0:
+            _require(reader, [rt], {rt: ("geometry_msgs/msg/Vector3Stamped",)})
+            rot_t, rot_z = _stamped_series(reader, rt, time_source, report, lambda m: (m.vector.z,), 1)
+            rotation, ok = align(row_t, rot_t, rot_z, alignment)
+            missing[f"no {rt} ({alignment.describe()})"] = ~ok
+            blocks.append(rotation)
+            columns.append(ROTATION_COLUMN)
+            report.notes.append(f"image rotation from {rt}")
+        elif rt is not None:
+            report.notes.append(f"no {rt} in the bag: no rotation column (the view is the fixation shift only)")
         report.notes.append(f"{len(starts)} trials, steps every {period_s:g} s, alignment {alignment.describe()}")
-        return _finish(report, row_t, [q, xy], missing, [*names, "x", "y"], group)
+        return _finish(report, row_t, blocks, missing, columns, group)
     finally:
         if owned:
             reader.close()

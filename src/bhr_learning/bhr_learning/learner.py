@@ -4,8 +4,9 @@ The bag of babbling (or exploration) goes in, the stage's files come out in a ru
 :mod:`bhr_learning.learner_cli`, the node :mod:`bhr_learning.learner_node`.
 
 - :func:`train_stage1`: :func:`bhr_learning.datasets.babbling_dataset` (rows of negative trial ids, the
-  babbler's rests and ramps, dropped), then :func:`bhr_learning.stage1.learn_body_schema`; writes
-  ``body_schema.yaml`` and ``babbling_data.csv`` (:func:`write_babbling_data` / :func:`read_babbling_data`).
+  babbler's rests and ramps, dropped), then :func:`bhr_learning.stage1.learn_body_schema` (with the image
+  rotation as ``view_extra`` when the bag has it); writes ``body_schema.yaml`` and ``babbling_data.csv``
+  (:class:`BabblingTable`; :func:`write_babbling_data` / :func:`read_babbling_data`).
 - :func:`train_stage2`: :func:`bhr_learning.stage2.learn_stage2` (imported only when used: it pulls in torch).
 
 Each returns a summary with a one-paragraph ``summary`` text; progress goes to a :class:`Progress`.
@@ -30,7 +31,7 @@ import numpy as np
 from bhr_driver.robot_model import JointSpec, RobotDescription
 from bhr_learning import stage1
 from bhr_learning.bags import BagError
-from bhr_learning.datasets import Alignment, Dataset, DatasetError, babbling_dataset
+from bhr_learning.datasets import ROTATION_COLUMN, Alignment, Dataset, DatasetError, babbling_dataset
 
 __all__ = [
     "BABBLING_DATA_VERSION",
@@ -57,7 +58,8 @@ STAGES = (1, 2)
 DATA_FILE = "babbling_data.csv"
 SCHEMA_FILE = "body_schema.yaml"
 #: Version of the babbling_data.csv layout (its first comment line); files without the line are version 1.
-BABBLING_DATA_VERSION = 1
+#: 1: joints, x, y. 2: joints, x, y and an optional last column ``rotation``.
+BABBLING_DATA_VERSION = 2
 
 
 class LearnerError(RuntimeError):
@@ -156,8 +158,8 @@ def _motor_ids(joint_names: Sequence[str], robot_description: str) -> list[int]:
     return [ids[n] for n in joint_names]
 
 
-def load_babbling_rows(bag: str | os.PathLike[str], options: TrainingOptions) -> tuple[Dataset, np.ndarray, np.ndarray]:
-    """The stage 1 rows of a bag: the dataset, ``rows`` (N, n+2) and ``trial`` (N,), babbling rows only.
+def load_babbling_rows(bag: str | os.PathLike[str], options: TrainingOptions) -> tuple[Dataset, BabblingTable]:
+    """The stage 1 rows of a bag: the dataset and its babbling rows as a :class:`BabblingTable`.
 
     Raises
     ------
@@ -181,11 +183,9 @@ def load_babbling_rows(bag: str | os.PathLike[str], options: TrainingOptions) ->
     except (BagError, DatasetError, ValueError) as exc:
         raise LearnerError(str(exc)) from exc
     keep = dataset.groups >= 0  # negative ids: the babbler's rests and ramps, not babbling
-    rows = dataset.data[keep]
-    trial = dataset.groups[keep]
-    if len(rows) == 0:
+    if not keep.any():
         raise LearnerError(f"{path}: no babbling rows (every row was dropped or outside a trial)\n{dataset.report}")
-    return dataset, rows, trial
+    return dataset, BabblingTable(dataset.columns, dataset.data[keep], dataset.groups[keep])
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,8 @@ class BabblingTable:
     Attributes
     ----------
     columns : tuple of str
-        The matrix's columns: the joint names, then the fixation point ``x``, ``y``.
+        The matrix's columns: the joint names, the fixation point (``x``, ``y``), then, when the egomotion
+        gave it, the image rotation (:data:`~bhr_learning.datasets.ROTATION_COLUMN`, rad).
     rows : (N, len(columns)) float array
     trial : (N,) int array
         Trial id of each row.
@@ -203,6 +204,11 @@ class BabblingTable:
         Where the matrix came from (the bag, the motor ids, the dataset report).
     version : int
         Layout version (:data:`BABBLING_DATA_VERSION`).
+
+    Raises
+    ------
+    ValueError
+        When the shapes do not make one table, or there are not at least the two fixation columns.
     """
 
     columns: tuple[str, ...]
@@ -210,6 +216,40 @@ class BabblingTable:
     trial: np.ndarray
     comment: str = ""
     version: int = BABBLING_DATA_VERSION
+
+    def __post_init__(self) -> None:
+        shape = np.shape(self.rows)
+        if len(shape) != 2 or shape[1] != len(self.columns) or len(self.trial) != shape[0]:
+            raise ValueError(
+                f"{shape} rows, {len(self.columns)} columns and {len(self.trial)} trial ids do not make one table"
+            )
+        if len(self.columns) - self.has_rotation < 2:
+            raise ValueError(f"columns {', '.join(self.columns)}: expected the joints, then the fixation x, y")
+
+    @property
+    def has_rotation(self) -> bool:
+        """Whether the last column is the image rotation."""
+        return bool(self.columns) and self.columns[-1] == ROTATION_COLUMN
+
+    @property
+    def X(self) -> np.ndarray:  # noqa: N802  (the study's name for the data matrix)
+        """``(N, n + 2)`` rows ``[q1..qn, x, y]``: the matrix :func:`bhr_learning.stage1.learn_body_schema` takes."""
+        return self.rows[:, : len(self.columns) - self.has_rotation]
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The joint columns' names."""
+        return self.columns[: len(self.columns) - self.has_rotation - 2]
+
+    @property
+    def fixation(self) -> np.ndarray:
+        """``(N, 2)`` the fixation point (px)."""
+        return self.X[:, -2:]
+
+    @property
+    def rotation(self) -> np.ndarray | None:
+        """``(N,)`` the accumulated image rotation (rad), or None when the table has none."""
+        return self.rows[:, -1] if self.has_rotation else None
 
 
 def write_babbling_data(path: Path, columns: Sequence[str], rows: np.ndarray, trial: np.ndarray, header: str) -> None:
@@ -220,17 +260,23 @@ def write_babbling_data(path: Path, columns: Sequence[str], rows: np.ndarray, tr
     path : path
         The file to write.
     columns : sequence of str
-        Column names of ``rows`` (joint names, then the fixation point).
+        Column names of ``rows`` (see :class:`BabblingTable`: the joint names, the fixation point, then the
+        image rotation when there is one).
     rows : (N, len(columns)) array
     trial : (N,) int array
     header : str
         Comment text (several lines allowed).
+
+    Raises
+    ------
+    ValueError
+        Naming the file, when the columns, rows and trial ids do not make a :class:`BabblingTable`.
     """
     rows = np.asarray(rows, dtype=float)
-    if rows.ndim != 2 or rows.shape[1] != len(columns) or len(trial) != len(rows):
-        raise ValueError(
-            f"{path}: {rows.shape} rows, {len(columns)} columns and {len(trial)} trial ids do not make one table"
-        )
+    try:
+        BabblingTable(tuple(columns), rows, trial)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
     comments = [f"babbling_data version {BABBLING_DATA_VERSION}", *header.splitlines()]
     table = np.column_stack([trial, rows])
     with open(path, "w") as f:
@@ -264,7 +310,12 @@ def read_babbling_data(path: str | os.PathLike[str]) -> BabblingTable:
         table = np.loadtxt(body[1:], delimiter=",", ndmin=2).reshape(-1, len(columns) + 1)
     except ValueError as exc:
         raise ValueError(f"{path}: rows do not match the header's {len(columns) + 1} columns ({exc})") from None
-    return BabblingTable(columns, table[:, 1:], table[:, 0].astype(np.int64), "\n".join(comments), version)
+    if version < 2 and columns[-1:] == (ROTATION_COLUMN,):
+        raise ValueError(f"{path}: a {ROTATION_COLUMN} column in a version {version} file (it came in version 2)")
+    try:
+        return BabblingTable(columns, table[:, 1:], table[:, 0].astype(np.int64), "\n".join(comments), version)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def describe_stage1(result: Any) -> str:
@@ -320,7 +371,8 @@ def train_stage1(
     Returns
     -------
     dict
-        ``stage``, ``bag``, ``out``, ``rows``, ``trials``, ``limbs``, ``files`` and ``summary`` (the paragraph).
+        ``stage``, ``bag``, ``out``, ``rows``, ``trials``, ``view`` (the view columns the schema was learned
+        from: ``x``, ``y`` and ``rotation`` when the bag has it), ``limbs``, ``files`` and ``summary``.
     """
     options = options or TrainingOptions()
     progress = progress or Progress(lambda _line: None)
@@ -328,12 +380,13 @@ def train_stage1(
     if options.readout not in stage1.AUTO_READOUTS:
         raise LearnerError(f"unknown readout {options.readout!r}; expected one of {', '.join(stage1.AUTO_READOUTS)}")
     progress.line(f"stage 1: reading {bag}")
-    dataset, rows, trial = load_babbling_rows(bag, options)
-    trials = len(np.unique(trial))
-    progress.line(f"stage 1: {len(rows)} rows from {trials} trials ({dataset.report.dropped} dropped)")
+    dataset, table = load_babbling_rows(bag, options)
+    trials = len(np.unique(table.trial))
+    progress.line(f"stage 1: {len(table.rows)} rows from {trials} trials ({dataset.report.dropped} dropped)")
     for line in dataset.report.format().splitlines()[1:]:
         progress.line(f"stage 1: {line.strip()}")
-    motor_ids = _motor_ids(list(dataset.columns[:-2]), options.robot_description)
+    motor_ids = _motor_ids(list(table.joint_names), options.robot_description)
+    view = ["x", "y", ROTATION_COLUMN] if table.has_rotation else ["x", "y"]
     out_dir = Path(out)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -341,15 +394,23 @@ def train_stage1(
         raise LearnerError(f"cannot create output folder {out_dir}: {exc}") from exc
     write_babbling_data(
         out_dir / DATA_FILE,
-        dataset.columns,
-        rows,
-        trial,
+        table.columns,
+        table.rows,
+        table.trial,
         f"stage 1 data matrix from {Path(bag).resolve()}\nmotor ids {motor_ids}\n{dataset.report.format()}",
     )
-    progress.line(f"stage 1: learning the body schema (seed {options.seed}, readout {options.readout})")
+    progress.line(
+        f"stage 1: learning the body schema (seed {options.seed}, readout {options.readout}, view {', '.join(view)})"
+    )
     try:
         result = stage1.learn_body_schema(
-            rows, trial, motor_ids, seed=options.seed, readout=options.readout, progress=progress
+            table.X,
+            table.trial,
+            motor_ids,
+            seed=options.seed,
+            readout=options.readout,
+            progress=progress,
+            view_extra=table.rotation,
         )
     except ValueError as exc:
         raise LearnerError(f"stage 1: {exc}") from exc
@@ -362,8 +423,9 @@ def train_stage1(
         "stage": 1,
         "bag": str(bag),
         "out": str(out_dir),
-        "rows": len(rows),
+        "rows": len(table.rows),
         "trials": int(trials),
+        "view": view,
         "limbs": [list(map(int, limb)) for limb in result.limbs],
         "files": files,
         "summary": summary,

@@ -91,6 +91,13 @@ def fixation(t_ns: int, x: float, y: float) -> bytes:
     return ser(T["geometry_msgs/msg/PointStamped"](header=header(t_ns), point=point), "geometry_msgs/msg/PointStamped")
 
 
+def rotation(t_ns: int, z: float) -> bytes:
+    vector = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=z)
+    return ser(
+        T["geometry_msgs/msg/Vector3Stamped"](header=header(t_ns), vector=vector), "geometry_msgs/msg/Vector3Stamped"
+    )
+
+
 def marker(t_ns: int, colour: str, x: float, y: float, size: float, action: int = 0) -> bytes:
     colour_msg = T["std_msgs/msg/ColorRGBA"](r=0.0, g=0.0, b=0.0, a=0.0)
     msg = T["visualization_msgs/msg/ImageMarker"](
@@ -127,8 +134,9 @@ class BagBuilder:
         return self.path
 
 
-def babbling_bag(path, gap=None):
-    """Two trials (ids 7 and 8) of 1 s; joint_states at 50 Hz (q1 = t, q2 = -t), fixation at 25 Hz (x = 10 t)."""
+def babbling_bag(path, gap=None, rotation_gap=None, with_rotation=False):
+    """Two trials (ids 7 and 8) of 1 s; joint_states at 50 Hz (q1 = t, q2 = -t), fixation at 25 Hz (x = 10 t);
+    with ``with_rotation``, egomotion/rotation with the fixation's stamps (z = 0.1 t, outside ``rotation_gap``)."""
     b = BagBuilder(path)
     b.add("/babble/trial", "std_msgs/msg/Int32", 1 * SEC, ser(T["std_msgs/msg/Int32"](data=7), "std_msgs/msg/Int32"))
     b.add("/babble/trial", "std_msgs/msg/Int32", 2 * SEC, ser(T["std_msgs/msg/Int32"](data=8), "std_msgs/msg/Int32"))
@@ -140,6 +148,8 @@ def babbling_bag(path, gap=None):
     for k in range(51):
         t = SEC + k * 40 * MS
         b.add("/egomotion/fixation", "geometry_msgs/msg/PointStamped", t, fixation(t, 10 * t / SEC, 0.5))
+        if with_rotation and not (rotation_gap is not None and rotation_gap[0] <= t < rotation_gap[1]):
+            b.add("/egomotion/rotation", "geometry_msgs/msg/Vector3Stamped", t, rotation(t, 0.1 * t / SEC))
     return b.close()
 
 
@@ -155,8 +165,32 @@ def test_stage1_rows_per_step_with_trial_ids(tmp_path):
     np.testing.assert_allclose(ds.column("j2"), -t)
     np.testing.assert_allclose(ds.column("x"), 10 * t)
     assert ds.report.dropped == 0 and ds.report.kept == 17
+    # A bag without egomotion/rotation (older bags, a robot without it): the columns as ever, and the report says so.
+    assert "no /egomotion/rotation in the bag: no rotation column" in ds.report.format()
     limited = babbling_dataset(tmp_path / "b", joint_names=NAMES, steps_per_trial=3)
     assert limited.groups.tolist() == [7, 7, 7, 8, 8, 8]
+
+
+def test_stage1_rotation_is_a_column_sampled_like_the_fixation(tmp_path):
+    bag = babbling_bag(tmp_path / "rot", with_rotation=True)
+    ds = babbling_dataset(bag, joint_names=NAMES, period_s=0.125, alignment=Alignment("linear", 0.04))
+    assert ds.columns == ("j1", "j2", "x", "y", "rotation")
+    t = ds.stamps_ns / SEC
+    assert ds.groups.tolist() == [7] * 8 + [8] * 9
+    np.testing.assert_allclose(ds.column("x"), 10 * t)
+    np.testing.assert_allclose(ds.column("rotation"), 0.1 * t)  # linear between samples 40 ms apart, as x
+    assert "image rotation from /egomotion/rotation" in ds.report.format()
+    # Not asked for: the columns as without it.
+    without = babbling_dataset(bag, joint_names=NAMES, rotation_topic=None)
+    assert without.columns == ("j1", "j2", "x", "y") and "egomotion/rotation" not in without.report.format()
+
+
+def test_stage1_rows_without_rotation_are_dropped_and_counted(tmp_path):
+    bag = babbling_bag(tmp_path / "rgap", rotation_gap=(int(1.2 * SEC), int(1.6 * SEC)), with_rotation=True)
+    ds = babbling_dataset(bag, joint_names=NAMES, alignment=Alignment("nearest", 0.03))
+    assert ds.report.missing["no /egomotion/rotation (nearest within 0.03 s)"] == 3 and len(ds) == 14
+    with pytest.raises(DatasetError, match="expected geometry_msgs/msg/Vector3Stamped"):
+        babbling_dataset(bag, joint_names=NAMES, rotation_topic="egomotion/fixation")
 
 
 def test_stage1_rows_without_data_are_dropped_and_counted(tmp_path):

@@ -2,7 +2,8 @@
 
 Stage 1 data come from :func:`bhr_ws.sim_world.simulate_babbling` (the simulated chain and crawl camera,
 offline), written into a real rosbag2 bag the way the recorder writes a live session: ``joint_states`` and
-``egomotion/fixation`` with header stamps, ``babble/trial`` markers at the trial starts and -1 at the end.
+``egomotion/fixation`` (and, in newer bags, ``egomotion/rotation``) with header stamps, ``babble/trial``
+markers at the trial starts and -1 at the end.
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from bhr_learning.bags import BagWriter, topic_spec
 from bhr_learning.learner import (
+    BABBLING_DATA_VERSION,
     DATA_FILE,
     SCHEMA_FILE,
+    BabblingTable,
     LearnerError,
     Progress,
     TrainingJob,
@@ -30,6 +33,7 @@ from bhr_learning.learner import (
     write_babbling_data,
 )
 from bhr_learning.learner_cli import cli
+from bhr_learning.stage1 import learn_body_schema
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, BabblingData, plan_babbling, ramp
 from bhr_ws.sim_world import simulate_babbling
 
@@ -118,14 +122,18 @@ def _ser(msg, msgtype: str) -> bytes:
     return bytes(TS.serialize_cdr(msg, msgtype))
 
 
-def write_babbling_bag(path, data: BabblingData, *, fixation: bool = True, start_ns: int = 100 * SEC):
-    """A bag as the recorder writes a babbling session: one row per step, trial markers, -1 at the end."""
+def write_babbling_bag(
+    path, data: BabblingData, *, fixation: bool = True, rotation: bool = False, start_ns: int = 100 * SEC
+):
+    """A bag as the recorder writes a babbling session: one row per step, trial markers, -1 at the end;
+    with ``rotation``, the session's image rotation on egomotion/rotation as the egomotion node publishes it."""
     writer = BagWriter(path)
     ids = {}
     for topic, msgtype in [
         ("/babble/trial", "std_msgs/msg/Int32"),
         ("/joint_states", "sensor_msgs/msg/JointState"),
         *([("/egomotion/fixation", "geometry_msgs/msg/PointStamped")] if fixation else []),
+        *([("/egomotion/rotation", "geometry_msgs/msg/Vector3Stamped")] if rotation else []),
     ]:
         ids[topic] = writer.add_topic(topic_spec(topic, msgtype))
     previous = None
@@ -146,6 +154,10 @@ def write_babbling_bag(path, data: BabblingData, *, fixation: bool = True, start
             point = T["geometry_msgs/msg/Point"](x=float(row[-2]), y=float(row[-1]), z=0.0)
             msg = T["geometry_msgs/msg/PointStamped"](header=_header(t), point=point)
             writer.write(ids["/egomotion/fixation"], t, _ser(msg, "geometry_msgs/msg/PointStamped"))
+        if rotation:
+            vector = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(data.image_rotation[k]))
+            msg = T["geometry_msgs/msg/Vector3Stamped"](header=_header(t), vector=vector)
+            writer.write(ids["/egomotion/rotation"], t, _ser(msg, "geometry_msgs/msg/Vector3Stamped"))
     end = start_ns + len(data.X) * PERIOD_NS
     writer.write(ids["/babble/trial"], end, _ser(T["std_msgs/msg/Int32"](data=END_OF_BABBLING), "std_msgs/msg/Int32"))
     # The robot at rest after the babbling: rows the learner must not use.
@@ -205,7 +217,8 @@ def test_stage1_cli_writes_the_body_schema_and_the_data_matrix(learned, session)
 def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
     _, out, _ = learned
     table = read_babbling_data(out / DATA_FILE)
-    assert table.version == 1 and table.columns == (*session.joint_names, "x", "y")
+    assert table.version == BABBLING_DATA_VERSION and table.columns == (*session.joint_names, "x", "y")
+    assert not table.has_rotation and table.rotation is None and table.joint_names == tuple(session.joint_names)
     np.testing.assert_array_equal(table.trial, session.trial)
     np.testing.assert_allclose(table.rows, session.X, atol=1e-6)
     assert table.comment.startswith("stage 1 data matrix from ")
@@ -214,6 +227,12 @@ def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
     legacy.write_text("# old session\ntrial,a,x,y\n3,0.5,1.0,2.0\n")
     old = read_babbling_data(legacy)
     assert old.version == 1 and old.columns == ("a", "x", "y") and old.trial.tolist() == [3]
+    np.testing.assert_array_equal(old.fixation, [[1.0, 2.0]])
+    # Version 1 had no rotation column: a file that says otherwise is refused.
+    mixed = tmp_path / "mixed.csv"
+    mixed.write_text("# babbling_data version 1\ntrial,a,x,y,rotation\n3,0.5,1.0,2.0,0.1\n")
+    with pytest.raises(ValueError, match=r"mixed\.csv: a rotation column in a version 1 file"):
+        read_babbling_data(mixed)
     newer = tmp_path / "newer.csv"
     newer.write_text("# babbling_data version 9\ntrial,a\n")
     with pytest.raises(ValueError, match="version 9"):
@@ -225,6 +244,48 @@ def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
         read_babbling_data(broken)
     with pytest.raises(ValueError, match="do not make one table"):
         write_babbling_data(tmp_path / "x.csv", ["a"], np.zeros((2, 3)), np.array([0, 1]), "")
+
+
+def test_an_old_bag_without_rotation_learns_from_the_fixation_alone(learned):
+    _, _, printed = learned
+    assert "no /egomotion/rotation in the bag: no rotation column" in printed
+    assert "view x, y)" in printed
+
+
+def test_the_image_rotation_goes_from_the_bag_to_the_learner_and_the_data_matrix(tmp_path, session):
+    bag = write_babbling_bag(tmp_path / "babbling", session, rotation=True)
+    out = tmp_path / "run"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli(["stage1", "--bag", str(bag), "--out", str(out), "--seed", "0"]) == 0
+    assert "image rotation from /egomotion/rotation" in printed.getvalue()
+    assert "view x, y, rotation)" in printed.getvalue()
+    table = read_babbling_data(out / DATA_FILE)
+    assert table.columns == (*session.joint_names, "x", "y", "rotation") and table.has_rotation
+    np.testing.assert_allclose(table.X, session.X, atol=1e-6)
+    np.testing.assert_allclose(table.rotation, session.image_rotation, atol=1e-6)
+    # The learner gave it to learn_body_schema as view_extra: the schema is the offline one with the rotation.
+    from bhr_learning import stage1
+
+    offline = learn_body_schema(session.X, session.trial, session.motor_ids, seed=0, view_extra=session.image_rotation)
+    offline_path = tmp_path / "offline.yaml"
+    stage1.write_body_schema(offline, offline_path)
+    learned = schema_without_timing(out / SCHEMA_FILE)
+    assert learned["evidence"]["view_features"] == ["fixation_x", "fixation_y", "extra_0"]
+    assert learned == schema_without_timing(offline_path)
+
+
+def test_babbling_table_columns():
+    rows = np.arange(8.0).reshape(2, 4)
+    table = BabblingTable(("a", "x", "y", "rotation"), rows, np.array([0, 1]))
+    assert table.joint_names == ("a",) and table.has_rotation
+    np.testing.assert_array_equal(table.X, rows[:, :3])
+    np.testing.assert_array_equal(table.fixation, rows[:, 1:3])
+    np.testing.assert_array_equal(table.rotation, rows[:, 3])
+    with pytest.raises(ValueError, match="expected the joints, then the fixation x, y"):
+        BabblingTable(("x", "rotation"), rows[:, :2], np.array([0, 1]))
+    with pytest.raises(ValueError, match="do not make one table"):
+        BabblingTable(("a", "x", "y"), rows, np.array([0, 1]))
 
 
 def test_training_job_runs_one_job_at_a_time(learned, tmp_path):
