@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, Vector3Stamped
 from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import ImageMarker
@@ -66,6 +66,7 @@ def test_fixation_has_the_image_stamps_follows_the_truth_and_resets(ros_graph):
     probe = ros_graph.probe
     images = probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
     fixations = probe.subscribe("egomotion/fixation", PointStamped)
+    rotations = probe.subscribe("egomotion/rotation", Vector3Stamped)
     truth = probe.subscribe("camera/sim/fixation", PointStamped)
     image_keys: set[tuple[int, int]] = set()
 
@@ -78,6 +79,11 @@ def test_fixation_has_the_image_stamps_follows_the_truth_and_resets(ros_graph):
     first, last = min(image_keys), max(image_keys)
     inside = [m for m in list(fixations.messages) if first <= key(m) <= last]
     assert all(key(m) in image_keys for m in inside), "a fixation carries a stamp no image had"
+    # The image rotation too: one per frame, with the image's stamp; only z (in-plane) is estimated.
+    rotations.wait(10, 30)
+    inside = [m for m in list(rotations.messages) if first <= key(m) <= last]
+    assert inside and all(key(m) in image_keys for m in inside), "a rotation carries a stamp no image had"
+    assert all(m.vector.x == 0.0 and m.vector.y == 0.0 for m in list(rotations.messages))
 
     # Babble: the arms move, the view shifts, the fixation follows the renderer's truth.
     joints = probe.publisher("joint_commands", JointState)
@@ -97,6 +103,9 @@ def test_fixation_has_the_image_stamps_follows_the_truth_and_resets(ros_graph):
     for f, t in pairs:
         # Egomotion started from the camera's power-on view, as the truth did (the arms had not moved).
         assert np.hypot(f.point.x - t.point.x, f.point.y - t.point.y) < 5.0, (f.point, t.point)
+    # The move rolls the torso, so the view turns (the renderer's camera: about -0.2 rad about its axis).
+    turned = list(rotations.messages)[-1].vector.z
+    assert turned < -0.02, f"image rotation {turned} rad after the move"
 
     # ~/reset re-centres the fixation; the robot holds still, so it stays at (0, 0).
     response = probe.call(Trigger, "/egomotion/reset", Trigger.Request())
@@ -105,6 +114,9 @@ def test_fixation_has_the_image_stamps_follows_the_truth_and_resets(ros_graph):
     fixations.wait(3, 30, predicate=lambda m: seconds(m) > after)
     recentred = [m for m in list(fixations.messages) if seconds(m) > after]
     assert all(np.hypot(m.point.x, m.point.y) < 1.0 for m in recentred), [m.point for m in recentred]
+    rotations.wait(3, 30, predicate=lambda m: seconds(m) > after)
+    unturned = [m.vector.z for m in list(rotations.messages) if seconds(m) > after]
+    assert all(abs(z) < 0.01 for z in unturned), unturned
 
 
 def test_markers_have_the_image_stamps_match_the_truth_and_lost_ones_are_removed(ros_graph):
