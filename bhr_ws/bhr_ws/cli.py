@@ -3,6 +3,9 @@
 ``bhr demo``
     The whole study (stages 1-3) on the simulated robot through the real node graph, faster than real time,
     into a run folder with the bags, the learned files and ``report.html`` (bhr_ws.pipeline).
+``bhr evaluate stage1``
+    Stage 1 over many simulated worlds, through the node graph and offline, into a table and a figure
+    (bhr_ws.evaluate).
 ``bhr imitate FILE...``
     Stage 3 alone: imitates BVH files on the simulated robot with a run's PONNET (bhr_ws.imitate).
 ``bhr ping``
@@ -20,14 +23,16 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from datetime import datetime
 from pathlib import Path
 
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bags.cli import add_bag_parser
+from bhr_ws.evaluation_table import MODES, EvaluationError
 from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser
 from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder
-from bhr_ws.worlds import WORLD_FILE, WorldError, load_world
+from bhr_ws.worlds import WORLD_FILE, WorldError, load_world, parse_worlds
 
 
 def _stage(text: str) -> int:
@@ -92,6 +97,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
         world=world,
     )
     return pipeline.run_demo(options, sys.argv[1:])
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Run stage 1 over many worlds; see :mod:`bhr_ws.evaluate`."""
+    # Imported here, not at the top: the evaluation brings the learners (torch), which `bhr ping` does not need.
+    from bhr_ws import evaluate
+
+    try:
+        modes = MODES if args.mode == "both" else (args.mode,)
+        options = evaluate.EvaluationOptions(
+            out=Path(args.out) if args.out else RUNS_DIR / datetime.now().strftime("evaluate-%Y%m%d-%H%M%S"),
+            modes=modes,
+            worlds=tuple(parse_worlds(args.worlds)) if "graph" in modes else (),
+            offline_worlds=tuple(parse_worlds(args.offline_worlds)) if "offline" in modes else (),
+            seeds=tuple(evaluate.parse_seeds(args.seeds)),
+            jobs=args.jobs,
+            estimator=args.estimator,
+            trials=args.trials,
+            steps=args.steps,
+            rtf=args.rtf,
+        )
+        return evaluate.evaluate_stage1(options)
+    except (WorldError, EvaluationError) as exc:
+        print(f"bhr evaluate stage1: {exc}", file=sys.stderr)
+        return 2
 
 
 def cmd_ping(args: argparse.Namespace) -> int:
@@ -168,6 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.set_defaults(func=cmd_demo)
 
+    add_evaluate_parser(sub)
+
     ping = sub.add_parser("ping", help="scan a servo bus and list the servos that answer")
     ping.add_argument("--port", default="/dev/ttyUSB0", help="device, pyserial URL, or 'sim'")
     ping.add_argument("--baud", type=int, default=1_000_000)
@@ -180,6 +212,34 @@ def build_parser() -> argparse.ArgumentParser:
     add_dtw_parser(sub)
     add_imitate_parser(sub)
     return parser
+
+
+def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``evaluate stage1`` to a ``bhr`` argument parser; it sets ``func`` to :func:`cmd_evaluate`."""
+    evaluate = sub.add_parser("evaluate", help="measure a stage over many simulated worlds (a table and a figure)")
+    stages = evaluate.add_subparsers(dest="stage_to_evaluate", required=True)
+    stage1 = stages.add_parser(
+        "stage1",
+        help="stage 1 (the body schema) over many worlds",
+        description="Run stage 1 on many simulated worlds, through the node graph (one `bhr demo --quick --stage 1` "
+        "per world and seed, each in its own ROS domain) and offline (the offline harness), and write OUT/evaluate.csv "
+        "(appended as runs finish; a rerun with the same --out skips finished rows), summary.json and evaluate.png.",
+    )
+    stage1.add_argument("--out", metavar="DIR", help="results folder (default bhr_ws/runs/evaluate-<timestamp>)")
+    stage1.add_argument("--mode", choices=["graph", "offline", "both"], default="both", help="default both")
+    stage1.add_argument(
+        "--worlds", default="random:0-39", metavar="SPECS", help="graph mode: world specs, e.g. random:0-39,FILE"
+    )
+    stage1.add_argument("--offline-worlds", default="random:0-399", metavar="SPECS", help="offline mode: world specs")
+    stage1.add_argument("--seeds", default="1", help="a count N (seeds 0..N-1), a range A-B or a list A,B (default 1)")
+    stage1.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
+    stage1.add_argument(
+        "--estimator", choices=["truth", "ransac"], default="truth", help="offline: egomotion (default truth: fast)"
+    )
+    stage1.add_argument("--trials", type=int, default=16, help="offline: babbling trials (default 16, as --quick)")
+    stage1.add_argument("--steps", type=int, default=40, help="offline: steps per trial (default 40)")
+    stage1.add_argument("--rtf", type=float, default=2.0, help="graph: sim seconds per wall second (default 2)")
+    stage1.set_defaults(func=cmd_evaluate)
 
 
 def main(argv: list[str] | None = None) -> int:
