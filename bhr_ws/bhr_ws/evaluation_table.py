@@ -345,7 +345,8 @@ def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     p, z2 = k / n, z * z
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # k = 0 and k = n reach the bound exactly (the formula's rounding leaves a hair off).
+    return (0.0 if k == 0 else max(0.0, centre - half)), (1.0 if k == n else min(1.0, centre + half))
 
 
 def count(k: int, n: int) -> dict[str, Any]:
@@ -413,26 +414,30 @@ def _bins(values: np.ndarray, discrete: bool) -> list[tuple[float, np.ndarray]]:
     return [(float((edges[i] + edges[i + 1]) / 2), index == i) for i in range(3) if np.any(index == i)]
 
 
-def plot_evaluation(rows: Sequence[EvaluationRow], path: str | Path) -> Path:
+def plot_evaluation(rows: Sequence[EvaluationRow], path: str | Path, columns: int = 4) -> Path:
     """``evaluate.png``: per world axis, each run's confidence (coloured right / wrong / undecided, the threshold
-    dashed) and the success rate per bin with its 95 % Wilson interval, per mode."""
+    dashed; graph runs as circles, offline runs as dots) above the share of right runs per bin of the axis, with
+    its 95 % Wilson interval, per mode."""
     import matplotlib  # here, not at the top: the command's start does not wait for it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, grid = plt.subplots(2, len(_FIGURE_AXES), figsize=(3.2 * len(_FIGURE_AXES), 6.4), squeeze=False)
+    panel_rows = 2 * math.ceil(len(_FIGURE_AXES) / columns)
+    fig, grid = plt.subplots(panel_rows, columns, figsize=(4.0 * columns, 2.6 * panel_rows), squeeze=False)
     modes = [m for m in MODES if any(r.mode == m for r in rows)]
     jitter = np.random.default_rng(0)
-    for col, (label, value, discrete) in enumerate(_FIGURE_AXES):
-        top, bottom = grid[0, col], grid[1, col]
+    for index, (label, value, discrete) in enumerate(_FIGURE_AXES):
+        col = index % columns
+        top, bottom = grid[2 * (index // columns), col], grid[2 * (index // columns) + 1, col]
+        top.sharex(bottom)
         for mode in modes:
             these = [r for r in rows if r.mode == mode]
             x = np.array([value(r.axes) for r in these], dtype=float)
             shown = x + (jitter.uniform(-0.12, 0.12, len(x)) if discrete else 0.0)
             conf = np.array([np.nan if r.confidence is None else r.confidence for r in these])
             colours = [_COLOURS[r.outcome] for r in these]
-            top.scatter(shown, conf, c=colours, marker=_MARKERS[mode], s=18 if mode == "graph" else 10, alpha=0.8)
+            top.scatter(shown, conf, c=colours, marker=_MARKERS[mode], s=22 if mode == "graph" else 8, alpha=0.7)
             thresholds = [r.threshold for r in these if r.threshold is not None]
             if thresholds:
                 top.axhline(float(np.median(thresholds)), color="tab:blue", ls="--", lw=0.8)
@@ -442,19 +447,25 @@ def plot_evaluation(rows: Sequence[EvaluationRow], path: str | Path) -> Path:
                 low, high = wilson_interval(int(k), n)
                 centres.append(centre)
                 rates.append(k / n)
-                errors.append((k / n - low, high - k / n))
+                errors.append((max(0.0, k / n - low), max(0.0, high - k / n)))
             bottom.errorbar(centres, rates, yerr=np.array(errors).T, marker=_MARKERS[mode], capsize=3, label=mode)
+        if all(r.confidence is None for r in rows):
+            top.text(0.5, 0.5, "no confidences in these schemas", ha="center", transform=top.transAxes, fontsize=8)
         top.set_title(label, fontsize=9)
-        bottom.set_xlabel(label, fontsize=8)
         bottom.set_ylim(-0.05, 1.05)
+        if discrete:
+            bottom.set_xlim(-0.5, max([1.0] + [value(r.axes) for r in rows]) + 0.5)
         if col == 0:
-            top.set_ylabel("confidence (dashed: threshold)")
-            bottom.set_ylabel("right (95 % Wilson)")
-            bottom.legend(fontsize=8)
+            top.set_ylabel("confidence", fontsize=8)
+            bottom.set_ylabel("right (95 % Wilson)", fontsize=8)
+    grid[1, 0].legend(fontsize=8)
+    for ax in grid.flat[2 * len(_FIGURE_AXES) :]:
+        ax.set_visible(False)
     handles = [plt.Line2D([], [], ls="", marker="o", color=c, label=o) for o, c in _COLOURS.items()]
-    fig.legend(handles=handles, loc="upper right", ncol=4, fontsize=8)
-    fig.suptitle(f"stage 1 over {len({r.world for r in rows})} worlds ({', '.join(modes)})", fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    handles.append(plt.Line2D([], [], ls="--", color="tab:blue", label="threshold"))
+    fig.legend(handles=handles, loc="upper right", ncol=5, fontsize=8)
+    fig.suptitle(f"stage 1 over {len({r.world for r in rows})} worlds ({', '.join(modes)})", fontsize=11, x=0.3)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
     path = Path(path)
     fig.savefig(path, dpi=90)
     plt.close(fig)
