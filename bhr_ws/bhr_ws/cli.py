@@ -28,7 +28,6 @@ from pathlib import Path
 
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bags.cli import add_bag_parser
-from bhr_ws.evaluation_table import MODES, EvaluationError
 from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser
 from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder
@@ -103,6 +102,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     """Run stage 1 over many worlds; see :mod:`bhr_ws.evaluate`."""
     # Imported here, not at the top: the evaluation brings the learners (torch), which `bhr ping` does not need.
     from bhr_ws import evaluate
+    from bhr_ws.evaluation_table import MODES, EvaluationError
 
     try:
         modes = MODES if args.mode == "both" else (args.mode,)

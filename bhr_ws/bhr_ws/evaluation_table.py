@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from bhr_driver.robot_model import RobotDescription
+from bhr_ws.report.run_folder import as_float
 from bhr_ws.worlds import World, load_world
 
 __all__ = [
@@ -129,14 +130,6 @@ def _sorted_limbs(limbs: Iterable[Iterable[int]] | None) -> list[list[int]] | No
     return None if limbs is None else sorted(sorted(int(m) for m in limb) for limb in limbs)
 
 
-def _number(value: Any) -> float | None:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        return None
-    return number if math.isfinite(number) else None
-
-
 @dataclass(frozen=True)
 class Verdict:
     """What one stage-1 result says: the grouping (None when undecided), the best grouping, the confidence."""
@@ -171,8 +164,8 @@ def verdict(limbs: Iterable[Iterable[int]] | None, readout: str | None, evidence
         found=found if decided else None,
         best=_sorted_limbs(best) if isinstance(best, list) else found,
         decided=decided,
-        confidence=_number(model.get("confidence")),
-        threshold=_number(model.get("min_confidence")),
+        confidence=as_float(model.get("confidence")),
+        threshold=as_float(model.get("min_confidence")),
         readout=readout,
         why=str(model.get("why", "")),
     )
@@ -279,8 +272,8 @@ class EvaluationRow:
             best_limbs=limbs(data["best_limbs"]),
             right=flag(data["right"]),
             decided=flag(data["decided"]),
-            confidence=_number(data["confidence"]) if data["confidence"] else None,
-            threshold=_number(data["threshold"]) if data["threshold"] else None,
+            confidence=as_float(data["confidence"]) if data["confidence"] else None,
+            threshold=as_float(data["threshold"]) if data["threshold"] else None,
             readout=data["readout"] or None,
             seconds=float(data["seconds"] or 0.0),
             run_folder=data["run_folder"],
