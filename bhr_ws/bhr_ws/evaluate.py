@@ -173,7 +173,7 @@ def run_offline(
             limb_sizes=limb_sizes(),
             study=False,
         )
-    except (ValueError, RuntimeError, ArithmeticError, TypeError) as exc:
+    except Exception as exc:  # whatever breaks on one world is that world's result, named in its row
         return EvaluationRow.measured(world, seed, "offline", None, time.perf_counter() - started, note=repr(exc))
     judged = verdict(result.limbs, result.readout, result.evidence)
     return EvaluationRow.measured(world, seed, "offline", judged, time.perf_counter() - started)
@@ -278,9 +278,12 @@ def run_graph(spec: str, seed: int, runs: Path, rtf: float = 2.0, children: _Chi
             if children.stopping.is_set():
                 raise KeyboardInterrupt
             # Its own session: a Ctrl-C at the terminal reaches the evaluation, which passes it on to each demo.
-            child = subprocess.Popen(
-                demo_command(spec, seed, folder, rtf), stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-            )
+            try:
+                child = subprocess.Popen(
+                    demo_command(spec, seed, folder, rtf), stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+                )
+            except OSError as exc:
+                return EvaluationRow.measured(world, seed, "graph", None, 0.0, str(folder), f"cannot start: {exc}")
             children.running[child.pid] = child
         try:
             code = child.wait()
@@ -379,10 +382,11 @@ def evaluate_stage1(options: EvaluationOptions, emit: Emit = print) -> int:
     rows = list(kept.values())
     try:
         for mode in options.modes:
-            tasks = [(s, seed) for s in options.worlds_of(mode) for seed in options.seeds]
+            # A world listed twice runs once (two runs of one world and seed would share a run folder).
+            tasks = list(dict.fromkeys((s, seed) for s in options.worlds_of(mode) for seed in options.seeds))
             todo = [(s, seed) for s, seed in tasks if (s, seed, mode) not in kept]
             emit(
-                f"evaluate stage 1, {mode}: {len(tasks)} runs ({len(options.worlds_of(mode))} worlds x "
+                f"evaluate stage 1, {mode}: {len(tasks)} runs ({len(set(options.worlds_of(mode)))} worlds x "
                 f"{len(options.seeds)} seeds), {len(tasks) - len(todo)} already in {table}, {options.jobs} at a time"
             )
             if not todo:

@@ -219,13 +219,14 @@ def test_offline_evaluation_appends_rows_and_a_rerun_skips_finished_ones(tmp_pat
     assert all(r.status == "ok" for r in again) and len({r.key for r in again}) == 6
 
 
-def test_an_offline_failure_is_an_error_row(tmp_path, monkeypatch):
+def test_an_offline_failure_is_an_error_row_and_a_world_runs_once(tmp_path, monkeypatch):
     def broken(*_args, **_kwargs):
         raise ValueError("X: expected at least 50 finite rows")
 
     monkeypatch.setattr(evaluate, "simulate_babbling", _fake_babbling)
     monkeypatch.setattr(evaluate, "learn_body_schema", broken)
-    options = evaluate.EvaluationOptions(out=tmp_path, modes=("offline",), offline_worlds=("default",), jobs=1)
+    worlds = ("default", "default")  # listed twice, run once
+    options = evaluate.EvaluationOptions(out=tmp_path, modes=("offline",), offline_worlds=worlds, jobs=1)
     assert evaluate.evaluate_stage1(options, lambda _: None) == 1
     (row,) = read_rows(tmp_path / CSV_FILE)
     assert row.outcome == "error" and "50 finite rows" in row.note
