@@ -222,15 +222,26 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         emit("stage 1: learning the body schema (learner ~/train)")
         message = train_with_learner(graph, 1, bags["independent"], run, options.seed, emit)
     emit(f"stage 1: {message.removeprefix('succeeded: ')}")
+    learned = schema_against_truth(run, options)
+    if not learned["decided"]:
+        emit(
+            "stage 1: the body schema is UNDECIDED, not learned: "
+            f"{learned['undecided_why']}. Stage 3 falls back to the robot description's arms. To learn it, run "
+            "stage 1 again with longer babbling, or with the robot put down in another crawl pose."
+        )
     sweep = stage1_sweep(run, bags, options, emit)
-    return {**schema_against_truth(run, options), "sweep": sweep, "bags": {k: str(v) for k, v in bags.items()}}
+    return {**learned, "sweep": sweep, "bags": {k: str(v) for k, v in bags.items()}}
 
 
 def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:
     """The learned limbs and, on the simulated robot, the simulated wiring they should equal."""
     schema = read_body_schema(run / "body_schema.yaml")
-    found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
-    out: dict[str, Any] = {"limbs": found, "readout": schema.readout}
+    found = None if schema.limbs is None else sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
+    out: dict[str, Any] = {"limbs": found, "readout": schema.readout, "decided": schema.decided}
+    if schema.confidence is not None:
+        out["confidence"] = schema.confidence
+    if not schema.decided:
+        out["undecided_why"] = schema.why
     truth = simulated_truth(options) if options.sim else None
     if truth is not None:
         out["truth_limbs"] = truth
@@ -277,6 +288,7 @@ def stage1_sweep(run: Path, bags: dict[str, Path], options: DemoOptions, emit: S
         progress=lambda text: emit(f"  sweep: {text}"),
         lvqs_example_epochs=plan.lvqs_example_epochs,
         workers=2 if len(datasets) > 1 else 1,
+        limb_sizes=sorted({len(arm.joints) for arm in RobotDescription.load().arms.values()}),
     )
     means = {
         name: {m: {g: round(v["mean"], 3) for g, v in grids.items()} for m, grids in entry["figure34"].items()}

@@ -153,10 +153,18 @@ def full_run(tmp_path_factory) -> Path:
 
     run = tmp_path_factory.mktemp("run")
     # Stage 1.
-    independent = simulate_babbling(design="independent", seed=3, estimator="truth", trials=6, steps=40)
+    independent = simulate_babbling(design="independent", seed=3, estimator="truth", trials=12, steps=40)
     study = simulate_babbling(design="study", seed=0, estimator="truth", trials=5, steps=40)
     result = learn_body_schema(
-        independent.X, independent.trial, independent.motor_ids, seed=0, restarts=2, epochs=5, ks=range(2, 8)
+        independent.X,
+        independent.trial,
+        independent.motor_ids,
+        seed=0,
+        restarts=2,
+        epochs=5,
+        ks=range(2, 8),
+        view_extra=independent.image_rotation,
+        limb_sizes=[3],
     )
     write_body_schema(result, run / "body_schema.yaml")
     columns = [*independent.joint_names, "fixation_x", "fixation_y"]
@@ -169,6 +177,7 @@ def full_run(tmp_path_factory) -> Path:
         epochs=3,
         lvqs_example_epochs=3,
         ks=range(2, 11),
+        limb_sizes=[3],
     )
     for bag in ("babbling", "babbling_study"):
         (run / "bags" / bag).mkdir(parents=True)
@@ -301,6 +310,20 @@ def test_stage_not_run_and_failed_stage_give_their_reasons(full_run, tmp_path):
     assert "<code>stage1_sweep/figure34.png</code>" in skipped and "<code>stage1_sweep/summary.json</code>" in skipped
     # The full message is on the page, escaped.
     assert "Traceback &lt;details&gt;" in page and "<details>" not in page.split("Traceback", 1)[1][:30]
+
+
+def test_an_undecided_body_schema_is_reported_as_not_learned_with_why(full_run, tmp_path):
+    from bhr_learning.stage1 import read_body_schema, write_body_schema
+
+    run = copy_run(full_run, tmp_path)
+    schema = read_body_schema(run / "body_schema.yaml")
+    schema.limbs = None
+    schema.evidence["readout"]["why"] = "undecided: the best grouping is not clear (z = 1.2 < 2.5)"
+    write_body_schema(schema, run / "body_schema.yaml")
+    assert "limbs: undecided" in (run / "body_schema.yaml").read_text()
+    body = write_report(run).read_text()
+    body = body[body.index("Body schema (body_schema.yaml)") :]
+    assert re.search(r'v-not-matched">not matched</span> undecided, not learned: the best grouping is not clear', body)
 
 
 def test_malformed_files_are_named_and_the_page_still_builds(full_run, tmp_path):

@@ -111,7 +111,9 @@ def _body_schema(run: RunFolder, entries, datasets, truth, truth_source) -> Mark
     readout = data.readout or "?"
     why = (evidence.get("readout") or {}).get("why", "") if isinstance(evidence.get("readout"), dict) else ""
     warnings = evidence.get("warnings") or []
-    if limbs is None:
+    if not data.decided:
+        verdict = Verdict("not matched", f"undecided, not learned: {data.why.removeprefix('undecided: ')}")
+    elif limbs is None:
         verdict = Verdict("not matched", "the body schema lists no limbs")
     elif truth is None:
         verdict = Verdict("not available", f"nothing to compare with: {truth_source}")

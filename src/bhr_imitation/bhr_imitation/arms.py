@@ -106,11 +106,13 @@ def read_limbs(
 
     path = Path(run_dir) / BODY_SCHEMA_FILE
     commanded = set(joint_names)
+    schema = None
     if path.is_file():
         try:
             schema = read_body_schema(path)
         except ValueError as exc:
             raise ImitationError(str(exc)) from None
+    if schema is not None and schema.limbs is not None:
         by_id = {j.servo_id: j.name for j in robot.joints}
         unknown = sorted({m for limb in schema.limbs for m in limb if m not in by_id})
         if unknown:
@@ -119,7 +121,7 @@ def read_limbs(
         source = f"{BODY_SCHEMA_FILE} (stage 1)"
     else:
         named = [list(arm.joints) for arm in robot.arms.values()]
-        source = "robot description arms"
+        source = "robot description arms" + (" (stage 1 was undecided)" if schema is not None else "")
     limbs = tuple(tuple(n for n in limb if n in commanded) for limb in named)
     limbs = tuple(limb for limb in limbs if limb)
     if len(limbs) < 2:

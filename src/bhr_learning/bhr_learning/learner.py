@@ -141,13 +141,17 @@ def check_bag(bag: str | os.PathLike[str]) -> Path:
     return path
 
 
-def _robot_joints(robot_description: str) -> list[JointSpec]:
-    """The robot description's joints by servo id (``''`` = config/robot.yaml)."""
+def _robot(robot_description: str) -> RobotDescription:
+    """The robot description (``''`` = config/robot.yaml)."""
     try:
-        robot = RobotDescription.load(robot_description or None)
+        return RobotDescription.load(robot_description or None)
     except (OSError, ValueError) as exc:
         raise LearnerError(f"robot description: {exc}") from exc
-    return sorted(robot.joints, key=lambda j: j.servo_id)
+
+
+def _robot_joints(robot_description: str) -> list[JointSpec]:
+    """The robot description's joints by servo id (``''`` = config/robot.yaml)."""
+    return sorted(_robot(robot_description).joints, key=lambda j: j.servo_id)
 
 
 def _motor_ids(joint_names: Sequence[str], robot_description: str) -> list[int]:
@@ -327,9 +331,12 @@ def describe_stage1(result: Any) -> str:
     """
     evidence = result.evidence
     chosen = result.readout
-    limbs = " and ".join(str(list(limb)) for limb in result.limbs)
     quality = evidence.get(chosen, {})
-    parts = [f"Body schema: {len(result.limbs)} limb(s) {limbs} from the {chosen} readout"]
+    if result.limbs is None:
+        parts = [f"Body schema: undecided (the {chosen} readout cannot tell the limbs apart)"]
+    else:
+        limbs = " and ".join(str(list(limb)) for limb in result.limbs)
+        parts = [f"Body schema: {len(result.limbs)} limb(s) {limbs} from the {chosen} readout"]
     if all(k in quality for k in ("within", "between", "margin")):
         parts[0] += (
             f" (mean similarity within limbs {quality['within']:.2f}, between {quality['between']:.2f}, "
@@ -411,6 +418,7 @@ def train_stage1(
             readout=options.readout,
             progress=progress,
             view_extra=table.rotation,
+            limb_sizes=sorted({len(arm.joints) for arm in _robot(options.robot_description).arms.values()}) or None,
         )
     except ValueError as exc:
         raise LearnerError(f"stage 1: {exc}") from exc
@@ -426,7 +434,8 @@ def train_stage1(
         "rows": len(table.rows),
         "trials": int(trials),
         "view": view,
-        "limbs": [list(map(int, limb)) for limb in result.limbs],
+        "limbs": None if result.limbs is None else [list(map(int, limb)) for limb in result.limbs],
+        "decided": result.decided,
         "files": files,
         "summary": summary,
     }

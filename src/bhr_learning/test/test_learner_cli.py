@@ -33,7 +33,7 @@ from bhr_learning.learner import (
     write_babbling_data,
 )
 from bhr_learning.learner_cli import cli
-from bhr_learning.stage1 import learn_body_schema
+from bhr_learning.stage1 import learn_body_schema, read_body_schema
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, END_OF_BABBLING, BabblingData, plan_babbling, ramp
 from bhr_ws.sim_world import simulate_babbling
 
@@ -182,14 +182,14 @@ def write_babbling_bag(
 @pytest.fixture(scope="module")
 def session() -> BabblingData:
     # The fast stand-in for the camera (geometric fixation + 0.5 px random walk), short but separable babbling.
-    return simulate_babbling(design="independent", trials=8, steps=40, estimator="truth", seed=1)
+    return simulate_babbling(design="independent", trials=12, steps=40, estimator="truth", seed=1)
 
 
 @pytest.fixture(scope="module")
 def learned(tmp_path_factory, session) -> tuple[Path, Path, str]:
     """``learner stage1`` run once on the session's bag: (bag, output folder, what it printed)."""
     root = tmp_path_factory.mktemp("stage1")
-    bag = write_babbling_bag(root / "babbling", session)
+    bag = write_babbling_bag(root / "babbling", session, rotation=True)
     out = root / "run"
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
@@ -202,25 +202,27 @@ def test_stage1_cli_writes_the_body_schema_and_the_data_matrix(learned, session)
     from bhr_learning import stage1
 
     _, out, printed = learned
-    assert "[learner] stage 1: 320 rows from 8 trials" in printed
+    assert "[learner] stage 1: 480 rows from 12 trials" in printed
     assert "Body schema: 2 limb(s)" in printed
     limbs = [sorted(limb) for limb in stage1.read_body_schema(out / SCHEMA_FILE).limbs]
     assert sorted(limbs) == sorted(map(sorted, session.truth_limbs))
     # The data matrix is the session itself (the rest rows after the -1 marker were dropped).
     table = np.loadtxt(out / DATA_FILE, delimiter=",", comments="#", ndmin=2, dtype=str)
-    assert table[0].tolist() == ["trial", *session.joint_names, "x", "y"]
+    assert table[0].tolist() == ["trial", *session.joint_names, "x", "y", "rotation"]
     values = table[1:].astype(float)
     np.testing.assert_array_equal(values[:, 0], session.trial)
-    np.testing.assert_allclose(values[:, 1:], session.X, atol=1e-6)
+    np.testing.assert_allclose(values[:, 1:-1], session.X, atol=1e-6)
+    np.testing.assert_allclose(values[:, -1], session.image_rotation, atol=1e-6)
 
 
 def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
     _, out, _ = learned
     table = read_babbling_data(out / DATA_FILE)
-    assert table.version == BABBLING_DATA_VERSION and table.columns == (*session.joint_names, "x", "y")
-    assert not table.has_rotation and table.rotation is None and table.joint_names == tuple(session.joint_names)
+    assert table.version == BABBLING_DATA_VERSION and table.columns == (*session.joint_names, "x", "y", "rotation")
+    assert table.has_rotation and table.joint_names == tuple(session.joint_names)
     np.testing.assert_array_equal(table.trial, session.trial)
-    np.testing.assert_allclose(table.rows, session.X, atol=1e-6)
+    np.testing.assert_allclose(table.X, session.X, atol=1e-6)
+    np.testing.assert_allclose(table.rotation, session.image_rotation, atol=1e-6)
     assert table.comment.startswith("stage 1 data matrix from ")
     # A file from before the version line reads the same; a newer layout or a broken row is one clear error.
     legacy = tmp_path / "legacy.csv"
@@ -246,10 +248,15 @@ def test_babbling_data_reads_back_as_written(learned, session, tmp_path):
         write_babbling_data(tmp_path / "x.csv", ["a"], np.zeros((2, 3)), np.array([0, 1]), "")
 
 
-def test_an_old_bag_without_rotation_learns_from_the_fixation_alone(learned):
-    _, _, printed = learned
-    assert "no /egomotion/rotation in the bag: no rotation column" in printed
-    assert "view x, y)" in printed
+def test_an_old_bag_without_rotation_learns_from_the_fixation_alone(tmp_path, session):
+    bag = write_babbling_bag(tmp_path / "babbling", session)
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli(["stage1", "--bag", str(bag), "--out", str(tmp_path / "run"), "--seed", "0"]) == 0
+    assert "no /egomotion/rotation in the bag: no rotation column" in printed.getvalue()
+    assert "view x, y)" in printed.getvalue()
+    schema = read_body_schema(tmp_path / "run" / SCHEMA_FILE)
+    assert any("no image rotation" in w for w in schema.evidence["warnings"])
 
 
 def test_the_image_rotation_goes_from_the_bag_to_the_learner_and_the_data_matrix(tmp_path, session):
@@ -267,7 +274,9 @@ def test_the_image_rotation_goes_from_the_bag_to_the_learner_and_the_data_matrix
     # The learner gave it to learn_body_schema as view_extra: the schema is the offline one with the rotation.
     from bhr_learning import stage1
 
-    offline = learn_body_schema(session.X, session.trial, session.motor_ids, seed=0, view_extra=session.image_rotation)
+    offline = learn_body_schema(
+        session.X, session.trial, session.motor_ids, seed=0, view_extra=session.image_rotation, limb_sizes=[3]
+    )
     offline_path = tmp_path / "offline.yaml"
     stage1.write_body_schema(offline, offline_path)
     learned = schema_without_timing(out / SCHEMA_FILE)

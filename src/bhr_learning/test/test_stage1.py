@@ -27,7 +27,8 @@ from bhr_learning.stage1.body_schema import score_against_truth
 from bhr_learning.stage1.sweep import SWEEP_SUMMARY_VERSION
 from bhr_ws.sim_world import simulate_babbling, world_config
 
-FAST = {"restarts": 2, "epochs": 5, "ks": range(2, 8)}
+# The study's networks kept small; two arms of three joints, as config/robot.yaml believes.
+FAST = {"restarts": 2, "epochs": 5, "ks": range(2, 8), "limb_sizes": [3]}
 
 
 def world(kind: str, tmp_path=None):
@@ -54,10 +55,11 @@ def sessions():
 def test_the_body_schema_matches_the_simulated_wiring(sessions, kind):
     d = sessions[kind]
     result = learn_body_schema(d.X, d.trial, d.motor_ids, seed=0, view_extra=d.image_rotation, **FAST)
-    assert result.readout == "curvature"
+    assert result.readout == "limb_model" and result.decided
     assert sorted(result.limbs) == sorted(d.truth_limbs)
     assert score_against_truth(result.limbs, d.truth_limbs) == 1.0
-    assert result.evidence["curvature"]["margin"] > 0.3
+    model = result.evidence["limb_model"]
+    assert model["confidence"] >= model["min_confidence"] and model["rank1_best"] == model["best"]
 
 
 def test_a_world_file_in_a_folder_works_like_the_packaged_one(tmp_path):
@@ -65,16 +67,18 @@ def test_a_world_file_in_a_folder_works_like_the_packaged_one(tmp_path):
         design="independent", seed=4, sim_config=world("permuted", tmp_path), estimator="truth", trials=10, steps=60
     )
     assert d.truth_limbs == [[3, 4, 6], [1, 2, 5]]
-    result = learn_body_schema(d.X, d.trial, d.motor_ids, seed=1, **FAST)
+    result = learn_body_schema(d.X, d.trial, d.motor_ids, seed=1, view_extra=d.image_rotation, **FAST)
     assert sorted(result.limbs) == sorted(d.truth_limbs)
 
 
-def test_the_studys_babbling_falls_back_to_the_effects_readout_with_a_warning():
+def test_the_studys_babbling_leaves_the_schema_undecided_and_says_why():
+    # Every joint of a trial follows one waveform: no grouping predicts held-out trials better than another.
     d = simulate_babbling(design="study", seed=1, estimator="truth", trials=10, steps=60)
     result = learn_body_schema(d.X, d.trial, d.motor_ids, seed=0, view_extra=d.image_rotation, **FAST)
     assert result.evidence["curvature"]["identifiable"] < 0.1
-    assert result.readout == "effects"
-    assert any("mirrored" in w for w in result.evidence["warnings"])
+    assert result.readout == "limb_model" and not result.decided and result.limbs is None
+    assert result.evidence["readout"]["why"].startswith("undecided: ")
+    assert "babble longer" in result.evidence["readout"]["why"]
     # The study's readout is reported for every method, with its agreement with the babbling schedule.
     for method in ("SOM", "LVQ", "LVQS"):
         assert 0.0 <= result.evidence["study"][method]["agreement_with_schedule"] <= 1.0
@@ -131,6 +135,7 @@ def test_a_small_sweep_writes_every_figure_and_table(sessions, tmp_path):
         epochs=3,
         lvqs_example_epochs=3,
         ks=range(2, 6),
+        limb_sizes=[3],
     )
     out = tmp_path / "sweep"
     for name in ("figure34", "figure29", "figure32", "figure14", "figure28", "figure33"):
@@ -148,7 +153,8 @@ def test_a_small_sweep_writes_every_figure_and_table(sessions, tmp_path):
     assert typed.datasets["independent"].body_schema == saved["datasets"]["independent"]["body_schema"]
     assert typed.to_dict() == saved
     ind = saved["datasets"]["independent"]
-    assert ind["body_schema"]["score"] == 1.0
+    assert ind["body_schema"]["score"] == 1.0 and ind["body_schema"]["decided"]
+    assert saved["datasets"]["study"]["body_schema"]["decided"] is False
     assert 0.0 <= summary["datasets"]["study"]["figure34"]["LVQ"]["3x3"]["mean"] <= 1.0
     # The network-effects readout says when it cannot separate two arms (LVQS with the silhouette's k = 2).
     for name, entry in saved["datasets"].items():

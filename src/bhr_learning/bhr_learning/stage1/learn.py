@@ -31,6 +31,7 @@ from bhr_learning.stage1.body_schema import (
     weight_correlation,
 )
 from bhr_learning.stage1.clustering import choose_k, kmeans, silhouette_curve, singular_value_estimate
+from bhr_learning.stage1.limb_model import DEFAULT_MIN_Z, limb_model_readout
 from bhr_learning.stage1.lvq import train_lvq1
 from bhr_learning.stage1.som import train_som
 
@@ -48,10 +49,9 @@ __all__ = [
 #: The study's networks, in the order the sweep reports them.
 METHODS = ("SOM", "LVQ", "LVQS")
 #: Readouts ``learn_body_schema`` accepts.
-AUTO_READOUTS = ("auto", "curvature", "effects", "study")
+AUTO_READOUTS = ("auto", "limb_model", "curvature", "effects", "study")
 #: Layout version of ``body_schema.yaml`` (files written before the field existed have this layout too).
-BODY_SCHEMA_VERSION = 1
-_CURVATURE_MIN_IDENTIFIABLE = 0.5
+BODY_SCHEMA_VERSION = 2
 
 Progress = Callable[[str], None]
 
@@ -102,10 +102,11 @@ class Stage1Result:
 
     Attributes
     ----------
-    limbs : list of list of int
-        Motor ids of each limb found (each sorted; limbs ordered by their smallest id).
+    limbs : list of list of int or None
+        Motor ids of each limb found (each sorted; limbs ordered by their smallest id); None when the readout
+        is undecided (``evidence['readout']['why']`` says why).
     readout : str
-        The readout the limbs come from (``curvature``, ``effects`` or ``study``).
+        The readout the limbs come from (``limb_model``, ``curvature``, ``effects`` or ``study``).
     motor_ids : list of int
         The joint columns' motor ids.
     evidence : dict
@@ -114,15 +115,20 @@ class Stage1Result:
         readout was chosen, and warnings.
     """
 
-    limbs: list[list[int]]
+    limbs: list[list[int]] | None
     readout: str
     motor_ids: list[int]
     evidence: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def decided(self) -> bool:
+        """True when the limbs were found; False when the readout could not tell."""
+        return self.limbs is not None
+
     def body_schema(self) -> BodySchema:
         """What ``body_schema.yaml`` holds of this result (the evidence as plain, rounded numbers)."""
         return BodySchema(
-            limbs=[[int(m) for m in limb] for limb in self.limbs],
+            limbs=None if self.limbs is None else [[int(m) for m in limb] for limb in self.limbs],
             readout=self.readout,
             motor_ids=[int(m) for m in self.motor_ids],
             evidence=plain_numbers(self.evidence),
@@ -135,10 +141,12 @@ class BodySchema:
 
     Attributes
     ----------
-    limbs : list of list of int
-        Motor ids of each limb (in the file: ``limb_1``, ``limb_2``, ... in this order).
+    limbs : list of list of int or None
+        Motor ids of each limb (in the file: ``limb_1``, ``limb_2``, ... in this order), or None when stage 1
+        was undecided (in the file: ``limbs: undecided``, with ``why``).
     readout : str or None
-        The readout the limbs come from (``curvature``, ``effects`` or ``study``; None if the file has none).
+        The readout the limbs come from (``limb_model``, ``curvature``, ``effects`` or ``study``; None if the
+        file has none).
     motor_ids : list of int
         The joint columns' motor ids: the row and column order of the evidence's matrices.
     evidence : dict
@@ -147,20 +155,45 @@ class BodySchema:
         The file's layout version (:data:`BODY_SCHEMA_VERSION`).
     """
 
-    limbs: list[list[int]]
+    limbs: list[list[int]] | None
     readout: str | None
     motor_ids: list[int]
     evidence: dict[str, Any] = field(default_factory=dict)
     version: int = BODY_SCHEMA_VERSION
 
+    @property
+    def decided(self) -> bool:
+        """True when the file holds limbs; False when stage 1 could not tell."""
+        return self.limbs is not None
+
+    @property
+    def why(self) -> str:
+        """Why the readout decided as it did (``evidence['readout']['why']``; '' in files without it)."""
+        readout = self.evidence.get("readout") if isinstance(self.evidence, dict) else None
+        return str(readout.get("why", "")) if isinstance(readout, dict) else ""
+
+    @property
+    def confidence(self) -> float | None:
+        """The limb model's confidence (None for files from another readout)."""
+        model = self.evidence.get("limb_model") if isinstance(self.evidence, dict) else None
+        value = model.get("confidence") if isinstance(model, dict) else None
+        return float(value) if isinstance(value, int | float) else None
+
     def to_yaml_dict(self) -> dict[str, Any]:
         """The file's content: the version, the limbs, then the evidence."""
+        if self.limbs is None:
+            limbs: Any = "undecided"
+        else:
+            limbs = [{"name": f"limb_{i + 1}", "motors": [int(m) for m in limb]} for i, limb in enumerate(self.limbs)]
+        schema: dict[str, Any] = {"limbs": limbs, "decided": self.decided}
+        if self.confidence is not None:
+            schema["confidence"] = round(self.confidence, 3)
+        if not self.decided:
+            schema["why"] = self.why
         return {
             "version": int(self.version),
             "body_schema": {
-                "limbs": [
-                    {"name": f"limb_{i + 1}", "motors": [int(m) for m in limb]} for i, limb in enumerate(self.limbs)
-                ],
+                **schema,
                 "readout": self.readout,
                 "motor_ids": [int(m) for m in self.motor_ids],
             },
@@ -197,10 +230,14 @@ class BodySchema:
             raise ValueError(f"{p}: body schema version {version!r}; this code reads versions 1..{BODY_SCHEMA_VERSION}")
         schema = data["body_schema"]
         limbs_raw = schema.get("limbs")
-        if not isinstance(limbs_raw, list) or not all(isinstance(li, dict) and "motors" in li for li in limbs_raw):
-            raise ValueError(f"{p}: body_schema.limbs must be a list of {{name, motors}} mappings")
+        if limbs_raw == "undecided":
+            limbs = None
+        elif isinstance(limbs_raw, list) and all(isinstance(li, dict) and "motors" in li for li in limbs_raw):
+            limbs = [[int(m) for m in li["motors"]] for li in limbs_raw]
+        else:
+            raise ValueError(f"{p}: body_schema.limbs must be 'undecided' or a list of {{name, motors}} mappings")
         return cls(
-            limbs=[[int(m) for m in li["motors"]] for li in limbs_raw],
+            limbs=limbs,
             readout=schema.get("readout"),
             motor_ids=[int(m) for m in schema.get("motor_ids", [])],
             evidence=data.get("evidence", {}),
@@ -313,89 +350,21 @@ def _consensus(limb_sets: list[list[list[int]]]) -> tuple[list[list[int]], float
     return json.loads(values[best]), float(counts[best] / len(keys))
 
 
-def learn_body_schema(
-    X: np.ndarray,  # noqa: N803  (the study's name for the data matrix)
-    trial: np.ndarray,
-    motor_ids: Sequence[int],
-    *,
-    seed: int = 0,
-    readout: str = "auto",
-    progress: Progress | None = None,
-    view_extra: np.ndarray | None = None,
-    grid: tuple[int, int] = (7, 7),
-    epochs: int = 100,
-    restarts: int = 10,
-    ks: Sequence[int] = range(2, 26),
-    lvq_rate: float = 0.01,
-    n_limbs: int | None = None,
-) -> Stage1Result:
-    """Learn which motors form which limb from one babbling session (the robot's own stage 1).
-
-    Parameters
-    ----------
-    X : numpy.ndarray
-        ``(N, n + 2)`` rows ``[q1..qn, x, y]``: joint readings (rad) and fixation points (px).
-    trial : numpy.ndarray
-        ``(N,)`` trial id of each row.
-    motor_ids : sequence of int
-        Motor id of each joint column (labels only).
-    seed : int
-        Seeds k-means, the networks and the LVQ's random k.
-    readout : str
-        ``auto`` (see the notes), or force ``curvature``, ``effects`` or ``study`` (the study's
-        readout of the LVQS network).
-    progress : callable, optional
-        Called with a short message at each stage.
-    view_extra : numpy.ndarray, optional
-        ``(N,)`` or ``(N, m)`` more view features for the ``effects`` and ``curvature`` readouts, e.g. the
-        accumulated image rotation of the egomotion (the full egomotion, not only the fixation shift).
-    grid, epochs, restarts, lvq_rate
-        The study's networks: grid (the study's LVQS example: 7 x 7), epochs (100), restarts per method,
-        LVQ rate (0.01).
-    ks : sequence of int
-        k range of the silhouette curve (the study's Figure 29).
-    n_limbs : int, optional
-        Force the number of limbs (default: from the data, see :func:`~bhr_learning.stage1.body_schema.group_limbs`).
-
-    Returns
-    -------
-    Stage1Result
-
-    Raises
-    ------
-    ValueError
-        For malformed data or an unknown readout (listing the valid ones).
-
-    Notes
-    -----
-    Which readout writes the body schema with ``readout="auto"``:
-
-    - ``curvature`` when the babbling separates the joints' squares (``curvature_identifiable >= 0.5``, the
-      ``independent`` design): it is sign-free, so it holds for any wiring *and* mounting.
-    - otherwise ``effects`` (the study's babbling): each joint's linear effect on the view (fixation x, y
-      and, when given, the image rotation), grouped by signed cosine. It needs the arms' servos to share a
-      sign convention; with a mirrored arm no linear readout can separate the shoulder rolls (each acts on
-      the view through the torso's yaw alone, so their effects are parallel), and ``evidence['warnings']``
-      says so.
-    - never the study's correlation readout: with the study's babbling every trial moves all joints with
-      the same waveform, so the weight vectors' joint correlations copy the random sign products of the
-      babbling schedule (``evidence['study'][method]['agreement_with_schedule']`` measures this on the
-      robot's own data). It is computed and reported every time, exactly as the study describes.
-    """
-    if readout not in AUTO_READOUTS:
-        raise ValueError(f"unknown readout {readout!r}; valid: {', '.join(AUTO_READOUTS)}")
-    x = np.asarray(X, dtype=float)
-    ids = [int(m) for m in motor_ids]
+def _study_readout(
+    x: np.ndarray,
+    fix: np.ndarray,
+    q: np.ndarray,
+    ids: list[int],
+    seed: int,
+    ks: Sequence[int],
+    grid: tuple[int, int],
+    epochs: int,
+    restarts: int,
+    lvq_rate: float,
+    progress: Progress | None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The study's pipeline on one session: the clustering's evidence and each network's correlation readout."""
     n = len(ids)
-    trial = np.asarray(trial).reshape(-1)
-    if x.ndim != 2 or x.shape[1] != n + 2:
-        raise ValueError(f"X: expected (N, {n + 2}) rows [q1..q{n}, x, y] for motor ids {ids}, got {x.shape}")
-    if trial.shape != (len(x),):
-        raise ValueError(f"trial: expected {len(x)} trial ids, got {trial.shape}")
-    if len(x) < 50 or not np.all(np.isfinite(x)):
-        raise ValueError(f"X: expected at least 50 finite rows, got {len(x)} rows (finite: {np.isfinite(x).all()})")
-    q, fix = x[:, :n], x[:, n:]
-    started = time.perf_counter()
     say(progress, f"clustering {len(x)} fixation points (k = {min(ks)}..{max(ks)})")
     classes = fixation_classes(fix, ks, seed, k_max_sv=max(ks))
     say(progress, f"silhouette k = {classes['k']} ({classes['silhouette']:.3f}); training SOM, LVQ, LVQS {grid}")
@@ -427,8 +396,119 @@ def learn_body_schema(
             "agreement_with_schedule": float((partners == schedule_partner[None, :]).mean()),
             "diverged": int(np.sum(net.get("diverged", 0))),
         }
+    clustering = {
+        "distance_scaling": "fixation points standardised per coordinate before s(i,j) = exp(-d^2 / 2)",
+        "silhouette_curve": classes["silhouette_curve"],
+        "k_silhouette": classes["k"],
+        "silhouette_score": classes["silhouette"],
+        "singular_values": classes["singular_values"],
+        "k_singular_values": classes["k_sv"],
+    }
+    networks = {"networks": {"grid": list(grid), "epochs": epochs, "restarts": restarts, "lvq_rate": lvq_rate}}
+    return clustering, {**networks, **study, "som_weights": nets["SOM"]["weights"][0]}
+
+
+def learn_body_schema(
+    X: np.ndarray,  # noqa: N803  (the study's name for the data matrix)
+    trial: np.ndarray,
+    motor_ids: Sequence[int],
+    *,
+    seed: int = 0,
+    readout: str = "auto",
+    progress: Progress | None = None,
+    view_extra: np.ndarray | None = None,
+    grid: tuple[int, int] = (7, 7),
+    epochs: int = 100,
+    restarts: int = 10,
+    ks: Sequence[int] = range(2, 26),
+    lvq_rate: float = 0.01,
+    n_limbs: int | None = None,
+    limb_sizes: Sequence[int] | None = None,
+    study: bool = True,
+    min_confidence: float = DEFAULT_MIN_Z,
+) -> Stage1Result:
+    """Learn which motors form which limb from one babbling session (the robot's own stage 1).
+
+    Parameters
+    ----------
+    X : numpy.ndarray
+        ``(N, n + 2)`` rows ``[q1..qn, x, y]``: joint readings (rad) and fixation points (px).
+    trial : numpy.ndarray
+        ``(N,)`` trial id of each row.
+    motor_ids : sequence of int
+        Motor id of each joint column (labels only).
+    seed : int
+        Seeds k-means, the networks and the LVQ's random k.
+    readout : str
+        ``auto`` (the ``limb_model``, see the notes), or force ``curvature``, ``effects`` or ``study`` (the
+        study's readout of the LVQS network).
+    progress : callable, optional
+        Called with a short message at each stage.
+    view_extra : numpy.ndarray, optional
+        ``(N,)`` or ``(N, m)`` more view features for the ``effects`` and ``curvature`` readouts, e.g. the
+        accumulated image rotation of the egomotion (the full egomotion, not only the fixation shift).
+    grid, epochs, restarts, lvq_rate
+        The study's networks: grid (the study's LVQS example: 7 x 7), epochs (100), restarts per method,
+        LVQ rate (0.01).
+    ks : sequence of int
+        k range of the silhouette curve (the study's Figure 29).
+    n_limbs : int, optional
+        Force the number of limbs of the ``effects`` and ``curvature`` readouts (default: from the data, see
+        :func:`~bhr_learning.stage1.body_schema.group_limbs`).
+    limb_sizes : sequence of int, optional
+        Joints per limb the robot description believes in (e.g. ``[3, 3]``): the limb model then only weighs
+        groupings whose smaller limb has such a size. Default: every split into two limbs.
+    study : bool
+        Also cluster the fixation points and train the study's networks (reported, never deciding); False
+        skips them (the offline evaluation over many worlds).
+    min_confidence : float
+        The limb model's confidence below which the schema is undecided
+        (:data:`~bhr_learning.stage1.limb_model.DEFAULT_MIN_Z`).
+
+    Returns
+    -------
+    Stage1Result
+
+    Raises
+    ------
+    ValueError
+        For malformed data or an unknown readout (listing the valid ones).
+
+    Notes
+    -----
+    With ``readout="auto"`` the body schema comes from the limb model
+    (:func:`~bhr_learning.stage1.limb_model.limb_model_readout`): every grouping of the motors into two limbs
+    is fitted as "each limb moves the view through one scalar of its own" and scored on held-out trials; the
+    best grouping is kept when it wins clearly (its confidence reaches ``min_confidence`` and the simpler
+    one-direction model agrees), else the schema is undecided (``limbs`` None, with why). It assumes no start
+    pose, wiring, mounting or proportions. The other readouts are computed and reported every time, never
+    deciding: ``curvature`` (second-order effects; right only near the all-zero crawl pose), ``effects``
+    (linear effects; needs one sign convention per arm) and the study's correlation readout, whose best
+    partners copy the babbling schedule (``evidence['study'][method]['agreement_with_schedule']``).
+    """
+    if readout not in AUTO_READOUTS:
+        raise ValueError(f"unknown readout {readout!r}; valid: {', '.join(AUTO_READOUTS)}")
+    x = np.asarray(X, dtype=float)
+    ids = [int(m) for m in motor_ids]
+    n = len(ids)
+    trial = np.asarray(trial).reshape(-1)
+    if x.ndim != 2 or x.shape[1] != n + 2:
+        raise ValueError(f"X: expected (N, {n + 2}) rows [q1..q{n}, x, y] for motor ids {ids}, got {x.shape}")
+    if trial.shape != (len(x),):
+        raise ValueError(f"trial: expected {len(x)} trial ids, got {trial.shape}")
+    if len(x) < 50 or not np.all(np.isfinite(x)):
+        raise ValueError(f"X: expected at least 50 finite rows, got {len(x)} rows (finite: {np.isfinite(x).all()})")
+    q, fix = x[:, :n], x[:, n:]
+    started = time.perf_counter()
+    study_evidence: dict[str, Any] = {}
+    clustering: dict[str, Any] = {}
+    if study:
+        settings = (seed, ks, grid, epochs, restarts, lvq_rate)
+        clustering, study_evidence = _study_readout(x, fix, q, ids, *settings, progress)
     say(progress, "effect readouts")
     view = fix if view_extra is None else np.concatenate([fix, np.asarray(view_extra, float).reshape(len(x), -1)], 1)
+    if not np.all(np.isfinite(view)):
+        raise ValueError("view_extra: expected finite values")
     view_scaled = view / np.where(view.std(0) > 0, view.std(0), 1.0)
     effects = regression_effects(q, view_scaled, trial)
     eff_sim = cosine_similarity(effects)
@@ -436,32 +516,32 @@ def learn_body_schema(
     quad = quadratic_effects(q, view, trial)
     curv_sim = cosine_similarity(quad.curvature)
     curv_limbs, curv_quality = group_limbs(curv_sim, ids, n_limbs=n_limbs)
-    som = nets["SOM"]["weights"][0]
-    som_effects = network_effects(som[:, :n], som[:, n:])
+    say(progress, "limb model: every grouping into two limbs, scored on held-out trials")
+    model = limb_model_readout(q, view, trial, ids, min_confidence=min_confidence, limb_sizes=limb_sizes)
+    effects_evidence: dict[str, Any] = {"matrix": eff_sim, "effect_vectors": effects, "limbs": eff_limbs, **eff_quality}
+    som = study_evidence.pop("som_weights", None)
+    if som is not None:
+        effects_evidence["som_network_effects_cosine"] = cosine_similarity(network_effects(som[:, :n], som[:, n:]))
     evidence: dict[str, Any] = {
         "rows": len(x),
         "trials": len(np.unique(trial)),
         "view_features": ["fixation_x", "fixation_y"] + [f"extra_{i}" for i in range(view.shape[1] - 2)],
-        "clustering": {
-            "distance_scaling": "fixation points standardised per coordinate before s(i,j) = exp(-d^2 / 2)",
-            "silhouette_curve": classes["silhouette_curve"],
-            "k_silhouette": classes["k"],
-            "silhouette_score": classes["silhouette"],
-            "singular_values": classes["singular_values"],
-            "k_singular_values": classes["k_sv"],
+        "limb_model": {
+            "decided": model.decided,
+            "confidence": model.confidence,
+            "min_confidence": model.min_confidence,
+            "best": model.best.limbs,
+            "runner_up": model.runner_up.limbs,
+            "rank1_best": model.rank1_best,
+            "folds": model.folds,
+            "limb_sizes": None if limb_sizes is None else sorted({int(s) for s in limb_sizes}),
+            "why": model.why,
+            "groupings": [
+                {"limbs": g.limbs, "heldout_error": g.heldout_error, "fit_error": g.fit_error} for g in model.groupings
+            ],
         },
-        "schedule_correlation": schedule,
-        "study": {
-            "networks": {"grid": list(grid), "epochs": epochs, "restarts": restarts, "lvq_rate": lvq_rate},
-            **study,
-        },
-        "effects": {
-            "matrix": eff_sim,
-            "effect_vectors": effects,
-            "limbs": eff_limbs,
-            **eff_quality,
-            "som_network_effects_cosine": cosine_similarity(som_effects),
-        },
+        "schedule_correlation": weight_correlation(q),
+        "effects": effects_evidence,
         "curvature": {
             "matrix": curv_sim,
             "curvature_vectors": quad.curvature,
@@ -471,38 +551,29 @@ def learn_body_schema(
         },
         "warnings": [],
     }
-    if readout == "auto":
-        if quad.curvature_identifiable >= _CURVATURE_MIN_IDENTIFIABLE:
-            chosen = "curvature"
-            why = (
-                f"the babbling separates the joints' squares (identifiability {quad.curvature_identifiable:.2f} >= "
-                f"{_CURVATURE_MIN_IDENTIFIABLE}), so the sign-free curvature readout applies: it holds for any "
-                "wiring and mounting"
-            )
-        else:
-            chosen = "effects"
-            why = (
-                f"the babbling does not separate the joints' squares (identifiability "
-                f"{quad.curvature_identifiable:.2f}), so the curvature readout is blind; the linear effect readout "
-                "is used. The study's correlation readout is not: its best partners agree with the babbling "
-                "schedule's own joint correlations in "
-                f"{100 * np.mean([s['agreement_with_schedule'] for s in study.values()]):.0f} % of rows"
-            )
-            evidence["warnings"].append(
-                "effects readout: assumes every arm's servos share one sign convention; with a mirrored mount the "
-                "two shoulder rolls look alike (both act through the torso's yaw), so babble with "
-                "design='independent' to use the sign-free curvature readout"
-            )
+    if study:
+        evidence["clustering"] = clustering
+        evidence["study"] = study_evidence
+    if view.shape[1] < 3:
+        evidence["warnings"].append(
+            "the view has no image rotation (egomotion/rotation not recorded): the fixation shift alone often "
+            "cannot tell the arms apart, so the limb model may stay undecided"
+        )
+    if readout in ("auto", "limb_model"):
+        chosen, limbs, why = "limb_model", model.limbs, model.why
+    elif readout == "study":
+        if not study:
+            raise ValueError("readout='study' needs study=True (the study's networks)")
+        chosen, limbs, why = "study", study_evidence["LVQS"]["limbs_consensus"], f"readout forced to {readout!r}"
     else:
-        chosen = readout
-        why = f"readout forced to {readout!r}"
-    limbs = {"curvature": curv_limbs, "effects": eff_limbs}.get(chosen)
-    if chosen == "study":
-        limbs = study["LVQS"]["limbs_consensus"]
-    assert limbs is not None
+        chosen, why = readout, f"readout forced to {readout!r}"
+        limbs = {"curvature": curv_limbs, "effects": eff_limbs}[readout]
     evidence["readout"] = {"chosen": chosen, "why": why}
     evidence["seconds"] = time.perf_counter() - started
-    say(progress, f"limbs {limbs} from the {chosen} readout")
+    if limbs is None:
+        say(progress, f"body schema undecided: {why}")
+    else:
+        say(progress, f"limbs {limbs} from the {chosen} readout")
     return Stage1Result(limbs=limbs, readout=chosen, motor_ids=ids, evidence=evidence)
 
 

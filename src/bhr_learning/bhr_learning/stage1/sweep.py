@@ -231,6 +231,7 @@ def _sweep_one(
     lvqs_example_epochs: int,
     lvq_dtype: type,
     ks: Sequence[int],
+    limb_sizes: Sequence[int] | None,
 ) -> tuple[dict[str, Any], dict[str, Any], float]:
     """One data set of the sweep: its summary entry, the example networks for the figures, seconds taken."""
     t0 = time.perf_counter()
@@ -315,12 +316,14 @@ def _sweep_one(
     say(progress, f"{name}: data-level readouts and the learned body schema")
     entry["readouts"] = _data_readouts(d)
     learned = learn_body_schema(
-        d.X, d.trial, ids, seed=seed, restarts=2, epochs=min(epochs, 30), view_extra=d.image_rotation, ks=ks
+        d.X, d.trial, ids, seed=seed, view_extra=d.image_rotation, limb_sizes=limb_sizes, study=False
     )
     entry["body_schema"] = {
         "limbs": learned.limbs,
         "readout": learned.readout,
-        "score": score_against_truth(learned.limbs, truth),
+        "decided": learned.decided,
+        # An undecided schema finds no limb: it scores 0, never chance.
+        "score": score_against_truth(learned.limbs, truth) if learned.decided else 0.0,
         "why": learned.evidence["readout"]["why"],
     }
     # The study's LVQS example (Figure 33, Table 2): one 7 x 7 network, long training.
@@ -356,6 +359,7 @@ def run_sweep(
     lvq_dtype: type = np.float64,
     ks: Sequence[int] = range(2, 26),
     workers: int = 1,
+    limb_sizes: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """The study's Figure-34 experiment: SOM, LVQ, LVQS x grids x restarts on each babbling data set.
 
@@ -389,6 +393,9 @@ def run_sweep(
         k range of the silhouette curve (the study's Figure 29: 2..25).
     workers : int
         Processes to spread the data sets over (1: this process). Same results either way.
+    limb_sizes : sequence of int, optional
+        Joints per limb the robot description believes in, for the body schema each data set is given
+        (:func:`~bhr_learning.stage1.learn.learn_body_schema`).
 
     Returns
     -------
@@ -427,6 +434,7 @@ def run_sweep(
         "lvqs_example_epochs": lvqs_example_epochs,
         "lvq_dtype": lvq_dtype,
         "ks": list(ks),
+        "limb_sizes": None if limb_sizes is None else list(limb_sizes),
     }
     if workers > 1 and len(datasets) > 1:
         # One process per data set (each single-threaded): the LVQ's sample loop is interpreter-bound,
