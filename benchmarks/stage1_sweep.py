@@ -154,31 +154,28 @@ def reference_sweep_seconds(
 
 
 def success_rates(seeds: int, estimator: str, trials: int, steps: int) -> dict:
+    """How often the body schema is right, undecided or confidently wrong per design and wiring."""
     table = {}
     for design in ("study", "independent"):
         for kind in WIRINGS:
-            scores, readouts = [], []
+            right = undecided = wrong = 0
             for seed in range(seeds):
                 d = simulate_babbling(
                     design=design, seed=seed, sim_config=world(kind), estimator=estimator, trials=trials, steps=steps
                 )
                 r = learn_body_schema(
-                    d.X,
-                    d.trial,
-                    d.motor_ids,
-                    seed=seed,
-                    view_extra=d.image_rotation,
-                    restarts=2,
-                    epochs=10,
-                    ks=range(2, 13),
+                    d.X, d.trial, d.motor_ids, seed=seed, view_extra=d.image_rotation, limb_sizes=[3], study=False
                 )
-                scores.append(score_against_truth(r.limbs, d.truth_limbs))
-                readouts.append(r.readout)
-            ok = float(np.mean([s == 1.0 for s in scores]))
-            table[(design, kind)] = ok
+                if not r.decided:
+                    undecided += 1
+                elif score_against_truth(r.limbs, d.truth_limbs) == 1.0:
+                    right += 1
+                else:
+                    wrong += 1
+            table[(design, kind)] = right / seeds
             print(
-                f"  {design:11s} {kind:8s} {estimator:6s}: body schema = truth in {100 * ok:3.0f} % of {seeds} "
-                f"seeds (readout {max(set(readouts), key=readouts.count)}, mean score {np.mean(scores):.2f})",
+                f"  {design:11s} {kind:8s} {estimator:6s}: body schema = truth in {right} of {seeds} seeds, "
+                f"undecided {undecided}, confidently wrong {wrong}",
                 flush=True,
             )
     return table
