@@ -154,7 +154,9 @@ def test_a_small_sweep_writes_every_figure_and_table(sessions, tmp_path):
     assert typed.to_dict() == saved
     ind = saved["datasets"]["independent"]
     assert ind["body_schema"]["score"] == 1.0 and ind["body_schema"]["decided"]
-    assert saved["datasets"]["study"]["body_schema"]["decided"] is False
+    # The study's babbling separates the joints only through its random signs: decided or not, never wrong.
+    study_schema = saved["datasets"]["study"]["body_schema"]
+    assert study_schema["score"] == (1.0 if study_schema["decided"] else 0.0)
     assert 0.0 <= summary["datasets"]["study"]["figure34"]["LVQ"]["3x3"]["mean"] <= 1.0
     # The network-effects readout says when it cannot separate two arms (LVQS with the silhouette's k = 2).
     for name, entry in saved["datasets"].items():

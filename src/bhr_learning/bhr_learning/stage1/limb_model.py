@@ -32,8 +32,9 @@ import numpy as np
 __all__ = ["DEFAULT_MIN_Z", "GroupingScore", "LimbModelReadout", "limb_model_readout"]
 
 #: Confidence (paired z of held-out error, best grouping against the runner-up) below which the readout is
-#: undecided. Chosen on worlds random:0-49 (docs/findings.md, "Stage 1 on any robot").
-DEFAULT_MIN_Z = 3.0
+#: undecided. Chosen on worlds random:0-49 only (benchmarks/stage1_threshold.py; docs/findings.md, "Stage 1 on any
+#: robot"): there the only wrong best grouping had z = 0.32, and 2.0 kept 47 of 50 right, 3 undecided.
+DEFAULT_MIN_Z = 2.0
 _ALS_ITERATIONS = 25
 _GN_ITERATIONS = 15
 _RIDGE = 1e-6
