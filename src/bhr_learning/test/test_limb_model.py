@@ -73,7 +73,11 @@ def test_a_blind_view_or_joints_moving_together_leave_it_undecided():
     assert "babble longer" in r.why
     q, trial = babbling(together=True)
     r = limb_model_readout(q, two_limb_view(q), trial, IDS, limb_sizes=[3])
-    assert not r.decided and r.limbs is None
+    assert not r.decided and r.limbs is None and r.independence < 0.01 and "moved together" in r.why
+    # Too few trials for a decision, however clear the view.
+    q, trial = babbling(trials=6)
+    r = limb_model_readout(q, two_limb_view(q), trial, IDS, limb_sizes=[3])
+    assert not r.decided and "only 6 trials" in r.why and r.independence > 0.5
 
 
 def test_bad_input_is_named():
@@ -83,7 +87,7 @@ def test_bad_input_is_named():
         limb_model_readout(q[trial < 3], view[trial < 3], trial[trial < 3], IDS)
     with pytest.raises(ValueError, match="finite"):
         limb_model_readout(np.where(q > 0.4, np.nan, q), view, trial, IDS)
-    with pytest.raises(ValueError, match="6 motor ids|n motor ids"):
+    with pytest.raises(ValueError, match="and n motor ids"):
         limb_model_readout(q, view, trial, IDS[:5])
     with pytest.raises(ValueError, match="no grouping of 6 joints has a limb of size"):
         limb_model_readout(q, view, trial, IDS, limb_sizes=[4, 5])

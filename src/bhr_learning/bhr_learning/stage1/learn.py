@@ -533,6 +533,7 @@ def learn_body_schema(
             "best": model.best.limbs,
             "runner_up": model.runner_up.limbs,
             "rank1_best": model.rank1_best,
+            "independence": model.independence,
             "folds": model.folds,
             "limb_sizes": None if limb_sizes is None else sorted({int(s) for s in limb_sizes}),
             "why": model.why,

@@ -35,6 +35,10 @@ __all__ = ["DEFAULT_MIN_Z", "GroupingScore", "LimbModelReadout", "limb_model_rea
 #: undecided. Chosen on worlds random:0-49 only (benchmarks/stage1_threshold.py; docs/findings.md, "Stage 1 on any
 #: robot"): there the only wrong best grouping had z = 0.32, and 2.0 kept 47 of 50 right, 3 undecided.
 DEFAULT_MIN_Z = 2.0
+#: Fewest trials, and least independence of the joints within trials, for a decision: the z statistic has one
+#: sample per trial, and joints that move as one within every trial are told apart only by the few trials.
+MIN_DECIDING_TRIALS = 8
+MIN_INDEPENDENCE = 0.5
 _ALS_ITERATIONS = 25
 _GN_ITERATIONS = 15
 _RIDGE = 1e-6
@@ -77,6 +81,9 @@ class LimbModelReadout:
         Paired z statistic over trials of the runner-up's held-out error minus the best's.
     min_confidence : float
         The threshold the decision used.
+    independence : float
+        How independently the joints moved within trials: ``1 - `` the median over trials of the largest
+        ``|corr(q_i, q_j)|`` (0 for the study's babbling, near 1 for the independent design).
     rank1_best : list of list of int
         The grouping the simpler model (one fixed view direction per limb, no interaction) predicts best;
         a decision needs both models to agree.
@@ -93,6 +100,7 @@ class LimbModelReadout:
     runner_up: GroupingScore
     confidence: float
     min_confidence: float
+    independence: float
     rank1_best: list[list[int]]
     groupings: list[GroupingScore]
     folds: int
@@ -260,6 +268,20 @@ def _refine(rows: _Rows, b: np.ndarray, cols_a: np.ndarray, cols_b: np.ndarray) 
     return b, c
 
 
+def _independence(z: np.ndarray, trial: np.ndarray) -> float:
+    """``1 -`` the median over trials of the largest ``|corr(q_i, q_j)|`` between joints within the trial."""
+    worst = []
+    for k in np.unique(trial):
+        rows = z[trial == k]
+        moving = rows.std(0) > 1e-9
+        if moving.sum() < 2:
+            worst.append(1.0)
+            continue
+        corr = np.corrcoef(rows[:, moving].T)
+        worst.append(float(np.max(np.abs(corr[~np.eye(len(corr), dtype=bool)]))))
+    return float(1.0 - np.median(worst))
+
+
 def _groupings(n: int) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
     """Every split of n joints into two non-empty groups (the one holding joint 0 first)."""
     out = []
@@ -384,7 +406,17 @@ def limb_model_readout(
     confidence = float(diff.mean() / (spread / math.sqrt(len(diff)))) if spread > 0 else 0.0
     rank1_best = _label(ids, *splits[int(np.argmin(heldout_rank1))])
     agree = rank1_best == scores[0].limbs
-    decided = confidence >= min_confidence and agree and scores[0].heldout_error < 1.0
+    independence = _independence(z, t)
+    problems = []
+    if confidence < min_confidence:
+        problems.append(f"z < {min_confidence:g}")
+    if not agree:
+        problems.append(f"the simpler one-direction-per-limb model prefers {rank1_best}")
+    if independence < MIN_INDEPENDENCE:
+        problems.append(f"the joints moved together within trials (independence {independence:.2f})")
+    if len(trials) < MIN_DECIDING_TRIALS:
+        problems.append(f"only {len(trials)} trials (a decision needs {MIN_DECIDING_TRIALS})")
+    decided = not problems and scores[0].heldout_error < 1.0
     evidence = (
         f"held-out error {scores[0].heldout_error:.3f} of the view's variance against the runner-up "
         f"{scores[1].limbs} {scores[1].heldout_error:.3f}, z = {confidence:.1f} over {len(trials)} trials"
@@ -393,14 +425,10 @@ def limb_model_readout(
         why = f"the limb model of {scores[0].limbs} predicts held-out trials best ({evidence}; "
         why += f"threshold {min_confidence:g})"
     else:
-        reason = (
-            f"z < {min_confidence:g}"
-            if confidence < min_confidence
-            else f"the simpler one-direction-per-limb model prefers {rank1_best}"
-        )
         why = (
-            f"undecided: the best grouping {scores[0].limbs} is not clear ({evidence}; {reason}); babble longer, "
-            "with the joints moving independently, and start from a pose where every joint moves the view"
+            f"undecided: the best grouping {scores[0].limbs} is not clear ({evidence}; {'; '.join(problems)}); "
+            "babble longer, with the joints moving independently, and start from a pose where every joint moves "
+            "the view"
         )
     return LimbModelReadout(
         limbs=scores[0].limbs if decided else None,
@@ -408,6 +436,7 @@ def limb_model_readout(
         runner_up=scores[1],
         confidence=confidence,
         min_confidence=float(min_confidence),
+        independence=independence,
         rank1_best=rank1_best,
         groupings=scores,
         folds=k,
