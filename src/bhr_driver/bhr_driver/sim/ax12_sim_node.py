@@ -126,14 +126,15 @@ class Ax12SimNode(Node):
             self._server = TcpServer(self.chain, port=p.tcp_port)
             client_path = self._server.url
         self.client_path = client_path
+        self.outputs = SimOutputs(self, self.chain, self.sim_clock, p.publish_clock, p.clock_rate_hz)
+        self.create_service(Trigger, "~/vanish", self._on_vanish)
+        # Announce the port only once the node is built: a client that pings while this process is still
+        # creating its publishers (a second or more on a loaded machine) would see its first pings time out.
         if p.port_file:
             write_atomically(p.port_file, client_path + "\n")
             self._port_file = Path(p.port_file)
         # Harnesses read this one line to find the port.
         print(f"ax12_sim: serving {len(self.chain)} AX-12A servos on {client_path}", flush=True)
-
-        self.outputs = SimOutputs(self, self.chain, self.sim_clock, p.publish_clock, p.clock_rate_hz)
-        self.create_service(Trigger, "~/vanish", self._on_vanish)
 
     def _on_vanish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.chain.vanish(self.vanish_duration_s)
