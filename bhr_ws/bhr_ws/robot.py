@@ -17,6 +17,10 @@ from bhr_ws.worlds import SIM_FILE, World
 
 __all__ = ["start_robot", "wait_for_file"]
 
+#: Driver settings against the simulated chain on a pty (see :func:`start_robot`).
+SIM_REPLY_MARGIN_S = 0.02
+SIM_STARTUP_PINGS = 10
+
 
 def start_robot(
     graph: NodeGraph,
@@ -56,7 +60,11 @@ def start_robot(
             simulator["config"] = str(folder / SIM_FILE)
             view |= {**world.camera_parameters(folder), "seed": seed}
         sim = graph.start("ax12_sim", simulator)
-        graph.start("dynamixel_driver", {"port": wait_for_file(port_file, sim, 30.0), **timing})
+        # The simulated chain is a Python process sharing the host's cores with the rest of the graph, not a servo
+        # answering in microseconds: while the graph starts (every node importing at once) its replies can come
+        # tens of ms late, so the driver allows it more time and more start-up pings than a USB adapter needs.
+        patient = {"reply_margin_s": SIM_REPLY_MARGIN_S, "startup_ping_attempts": SIM_STARTUP_PINGS}
+        graph.start("dynamixel_driver", {"port": wait_for_file(port_file, sim, 30.0), **patient, **timing})
         graph.start("camera", {**view, **timing})
     else:
         timing = {}

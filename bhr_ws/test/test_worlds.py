@@ -232,7 +232,8 @@ def test_start_robot_gives_the_world_to_the_simulator_and_the_camera_only(tmp_pa
     assert camera["robot_description"] == str(folder / worlds.BUILD_FILE)
     assert camera["sim_config"] == str(folder / worlds.SIM_FILE)
     assert camera["noise_sigma"] == world.realism.noise_sigma and camera["seed"] == 7
-    assert set(graph.started["dynamixel_driver"]) == {"port", "use_sim_time"}  # the belief: config/robot.yaml
+    # The belief (config/robot.yaml): no robot description or world file reaches the driver.
+    assert set(graph.started["dynamixel_driver"]) == {"port", "use_sim_time", "reply_margin_s", "startup_ping_attempts"}
     assert load_world(folder / worlds.WORLD_FILE).sim == world.sim
     plain = _FakeGraph(tmp_path / "plain")
     (tmp_path / "plain").mkdir()
