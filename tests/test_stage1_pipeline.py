@@ -46,7 +46,7 @@ CAMERA_HZ = 12.0  # sim time: a fixation sample within 50 ms of every 125 ms ste
 # on one waveform per trial) the view's dependence on the joints is identifiable only along one direction per
 # trial: 6 trials for 6 joints left the readouts at the noise (measured live: limbs [1, 2, 5, 6], [3], [4]).
 # With the independent design, offline (simulate_babbling, ransac egomotion, 7 seeds each) 6 x 40 steps found
-# the arms for 0 of 2 seeds, 8 x 40 for 6 of 7, 10 x 40 for 8 of 8 (curvature margins 0.61-0.84).
+# the arms for 0 of 2 seeds, 8 x 40 for 6 of 7, 10 x 40 for 8 of 8 (measured with the curvature readout).
 TRIALS, STEPS = 10, 40
 
 
@@ -192,9 +192,9 @@ def learned_and_true_limbs(out: Path, sim_config: Path | None) -> tuple[list[lis
     from bhr_ws.sim_world import truth_limbs_from_sim
 
     schema = stage1.read_body_schema(out / "body_schema.yaml")
+    assert schema.readout == "limb_model" and schema.decided, schema.why
     found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
     assert sorted(m for limb in found for m in limb) == [1, 2, 3, 4, 5, 6], found
-    assert schema.readout == "curvature"  # the independent design makes the sign-free readout applicable
     truth, _ = truth_limbs_from_sim(load_sim_config(str(sim_config) if sim_config else None), ROBOT)
     return found, sorted(sorted(limb) for limb in truth)
 
