@@ -2,22 +2,25 @@
 
 The physics it rests on: a crawling robot's limbs move its head camera only through where each limb puts its
 own hand, and for the view that comes down to one number per limb, the limb's support height. So the view
-``y`` (fixation x, y and, when measured, the image rotation) is modelled, for a grouping of the motors into
-two limbs ``A`` and ``B``, as
+``y`` (fixation x, y and, when measured, the image rotation; each standardised) is modelled, for a grouping of
+the motors into two limbs ``A`` and ``B``, as
 
-    ``y(q) = b_trial + c_A phi_A(q_A) + c_B phi_B(q_B)``
+    ``y(q) = b_trial + G(phi_A(q_A), phi_B(q_B))``
 
-with ``phi_A`` a quadratic polynomial of limb A's joints only and ``c_A`` a fixed direction in view space
-(one scalar per limb; ``phi``, ``c`` fitted by alternating least squares). Nothing in it assumes a start
-pose, a sign convention (a mirrored servo only flips the sign of its terms in ``phi``), a wiring or the
-arms' proportions. Every grouping into two non-empty limbs is fitted and scored by how well it predicts
+with ``phi_A`` a quadratic polynomial of limb A's joints only and ``G`` a quadratic in the two scalars (the
+torso's roll and pitch are one smooth function of both heights): fitted by alternating least squares of the
+simpler model ``G = c_A phi_A + c_B phi_B`` (one fixed view direction per limb), then Gauss-Newton. Nothing in it
+assumes a start pose, a sign convention (a mirrored servo only flips the sign of its terms in ``phi``), a wiring
+or the arms' proportions. Every grouping into two non-empty limbs is fitted and scored by how well it predicts
 trials it was not fitted on (k-fold over trials, the trial being the unit the fixation drift does not cross);
 the grouping that predicts best is the answer, and its confidence is the paired z statistic of the held-out
-error against the runner-up over the trials. Below the threshold the readout is *undecided*: the data do not
-tell the groupings apart (babbling that moves the joints together, a singular pose, a blind view).
+error against the runner-up over the trials. The readout is *undecided* when that z is below the threshold,
+when the simpler model prefers another grouping, when the joints moved together within trials, or from fewer
+than :data:`MIN_DECIDING_TRIALS` trials: the data do not tell the groupings apart.
 
-Everything is computed from per-trial Gram matrices of one quadratic feature set, so each of the
-``2^(n-1) - 1`` groupings costs microseconds per fit. See docs/design.md, "Stage 1: babbling to a body schema".
+Per-trial Gram matrices of one quadratic feature set make the simpler model's fits cheap; the refinement works
+on the rows (about 1 s for the ten three-plus-three groupings of a 16-trial session). See docs/design.md,
+"Stage 1: babbling to a body schema"; measurements: docs/findings.md, "Stage 1 on any robot".
 """
 
 from __future__ import annotations
