@@ -142,27 +142,24 @@ class _Grams:
             self.ff[k], self.fy[k], self.yy[k] = f.T @ f, f.T @ y, float(np.sum(y * y))
 
 
-def _fit(
-    ff: np.ndarray, fy: np.ndarray, cols_a: np.ndarray, cols_b: np.ndarray, rank: int = 1
-) -> tuple[np.ndarray, np.ndarray]:
+def _fit(ff: np.ndarray, fy: np.ndarray, cols_a: np.ndarray, cols_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Alternating least squares of the two-limb model on summed Grams.
 
-    Returns ``B`` ``(p, 2 rank)`` (each limb's polynomials over all features, zero outside the limb) and ``C``
-    ``(2 rank, m)`` (their view directions), so that the model's coefficient matrix is ``B @ C``.
+    Returns ``B`` ``(p, 2)`` (each limb's polynomial over all features, zero outside the limb) and ``C`` ``(2, m)``
+    (their view directions), so that the model's coefficient matrix is ``B @ C``.
     """
     p = ff.shape[0]
     # Every latent polynomial: (latent index, its feature columns); limb A's first.
-    latent_cols = [cols_a] * rank + [cols_b] * rank
+    latent_cols = [cols_a, cols_b]
     pos = np.concatenate([np.full(len(c), u) for u, c in enumerate(latent_cols)])
     idx = np.concatenate(latent_cols)
     g = ff[np.ix_(idx, idx)]
     ridge = _RIDGE * np.trace(ff) / p
-    both = np.concatenate([cols_a, cols_b])
-    coef = np.linalg.solve(ff[np.ix_(both, both)] + ridge * np.eye(len(both)), fy[both])
+    coef = np.linalg.solve(g + ridge * np.eye(len(idx)), fy[idx])
     c = np.concatenate(
-        [np.linalg.svd(part, full_matrices=False)[2][:rank] for part in (coef[: len(cols_a)], coef[len(cols_a) :])]
+        [np.linalg.svd(part, full_matrices=False)[2][:1] for part in (coef[: len(cols_a)], coef[len(cols_a) :])]
     )
-    b = np.zeros((p, 2 * rank))
+    b = np.zeros((p, 2))
     for _ in range(_ALS_ITERATIONS):
         # Given the directions C: normal equations for every latent's polynomial at once.
         cc = c @ c.T
