@@ -225,6 +225,36 @@ def test_sigkill_loses_at_most_the_last_chunk(ros_graph, tmp_path):
     assert f"Recovered {len(got)} messages" in result.stdout
 
 
+def test_demo_keeps_the_bag_of_a_recorder_that_died(ros_graph, tmp_path):
+    """The demo's stop_recorder: a recorder that died (here SIGKILL) costs a warning, not the session's bag."""
+    from bhr_ws.pipeline import DemoError, stop_recorder
+
+    bag = tmp_path / "died"
+    recorder = start_recorder(ros_graph, bag, ["joint_states"], chunk_period_s=0.2, metadata_period_s=0.2)
+    pub = ros_graph.probe.publisher("joint_states", JointState, RELIABLE, timeout=30)
+    for k in range(150):
+        pub.publish(JointState(name=["a"], position=[float(k)]))
+        time.sleep(0.01)
+    acked(pub)
+    time.sleep(0.6)  # past a chunk period: the first chunks are on disk
+    recorder.popen.kill()
+    recorder.popen.wait(timeout=10)
+    said = []
+    stop_recorder(recorder, bag, "the test session", said.append)
+    assert len(said) == 1 and "ended with signal SIGKILL" in said[0], said
+    with open_bag(bag) as b:
+        got = [int(m.position[0]) for _, m in b.decoded(["/joint_states"])]
+    assert 0 < len(got) <= 150 and got == list(range(len(got)))
+    assert f"({len(got)} messages kept" in said[0]
+
+    empty = start_recorder(ros_graph, tmp_path / "never", ["not_published"])
+    time.sleep(1.0)
+    empty.popen.kill()
+    empty.popen.wait(timeout=10)
+    with pytest.raises(DemoError, match="recorder of nothing ended with signal SIGKILL; its bag cannot be recovered"):
+        stop_recorder(empty, tmp_path / "never", "nothing", said.append)
+
+
 def write_chatter_bag(path: Path) -> Path:
     """21 String messages on /chatter 100 ms apart (2.0 s of bag time) and 3 on /other."""
     from rosbags.typesys import Stores, get_typestore

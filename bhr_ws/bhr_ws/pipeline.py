@@ -21,6 +21,7 @@ See docs/design.md, "The demo".
 from __future__ import annotations
 
 import shutil
+import signal
 import sys
 import time
 import traceback
@@ -32,6 +33,7 @@ from typing import Any
 from std_srvs.srv import Trigger
 
 from bhr_driver.robot_model import RobotDescription
+from bhr_learning.bags import BagError, recover_bag
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
 from bhr_learning.stage1.babbling import BabblingData
@@ -164,6 +166,40 @@ def start_recorder(
     return recorder
 
 
+def stop_recorder(recorder: NodeProcess, bag: Path, what: str, emit: Say) -> None:
+    """Stop a recorder (SIGINT: it finalises its bag); a recorder that fails at the end still leaves its bag.
+
+    A non-zero exit (a crash while finalising) does not throw the session away: the bag is rebuilt from its
+    intact chunks (as ``bhr bag recover`` does) and the demo goes on with a warning saying what was kept. Only
+    a bag that cannot be recovered stops the stage.
+    """
+    code = recorder.stop(timeout=30)
+    if code == 0:
+        return
+    how = exit_description(code)
+    tail = recorder.stderr()[-2000:]
+    try:
+        report = recover_bag(bag)
+    except (BagError, OSError) as exc:
+        raise DemoError(f"recorder of {what} ended with {how}; its bag cannot be recovered: {exc}\n{tail}") from None
+    if report.messages == 0:
+        raise DemoError(f"recorder of {what} ended with {how}; its bag {bag} holds no message\n{tail}")
+    emit(
+        f"WARNING: recorder of {what} ended with {how} instead of finalising its bag; rebuilt {bag} from its intact "
+        f"chunks ({report.messages} messages kept; its log: {recorder.stderr_path})"
+    )
+
+
+def exit_description(code: int) -> str:
+    """``exit code 1`` or, for a process killed by a signal, ``signal SIGSEGV``."""
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"exit code {code}"
+
+
 def train_with_learner(graph: NodeGraph, stage: int, bag: Path, run: Path, seed: int, emit: Say, **params: Any) -> str:
     """Start the ``learner`` node, call ``~/train``, follow ``~/status`` to the end; returns its message."""
     node = graph.start("learner", {"bag": str(bag), "stage": stage, "out": str(run), "seed": seed, **params})
@@ -218,8 +254,7 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
             relay = ProgressRelay.follow(graph.probe, name, BABBLER_MILESTONES, emit, f"  babbler ({design}): ")
             babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=name, node_name=name)
             wait_exit(graph, babbler, 120 + 3 * session_s, (relay,))
-            if recorder.stop(timeout=30) != 0:
-                raise DemoError(f"recorder of {bag_name} did not finalise:\n{recorder.stderr()[-2000:]}")
+            stop_recorder(recorder, bag, bag_name, emit)
             bags[design] = bag
         emit("stage 1: learning the body schema (learner ~/train)")
         message = train_with_learner(graph, 1, bags["independent"], run, options.seed, emit)
@@ -326,8 +361,7 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         relay = ProgressRelay.follow(graph.probe, "explorer", EXPLORER_MILESTONES, emit, "  explorer: ")
         explorer = graph.start("explorer", {"poses": plan.poses, "seed": options.seed, "out": str(run), **timing})
         wait_exit(graph, explorer, 120 + 10 * plan.poses, (relay,))
-        if recorder.stop(timeout=30) != 0:
-            raise DemoError(f"recorder of the exploration did not finalise:\n{recorder.stderr()[-2000:]}")
+        stop_recorder(recorder, bag, "exploration", emit)
         emit(f"stage 2: training PONNET both ways ({plan.epochs} epochs, learner ~/train)")
         message = train_with_learner(graph, 2, bag, run, options.seed, emit, epochs=plan.epochs)
         emit(f"stage 2: {message.removeprefix('succeeded: ').removeprefix('stage 2: ')}")

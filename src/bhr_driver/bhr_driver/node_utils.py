@@ -8,6 +8,7 @@ SIGINT and SIGTERM (no traceback, node destroyed before ``rclpy.try_shutdown``) 
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import signal
 import sys
 import time
@@ -26,6 +27,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
 from std_msgs.msg import String
 
@@ -46,6 +48,9 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+
+#: How often (s) the spin loop of :func:`run_node` looks for a signal when nothing else wakes it.
+SIGNAL_POLL_S = 0.1
 
 _ARRAY_ELEMENTS = {"integer": int, "double": float, "string": str, "bool": bool}
 
@@ -258,7 +263,7 @@ def run_node(
     threads: int = 1,
     cleanup: Callable[[Node], None] | None = None,
 ) -> None:
-    """Create the node from ``factory`` and spin it until SIGINT/SIGTERM.
+    """Create the node from ``factory`` and spin it until SIGINT/SIGTERM (or its context is shut down).
 
     Parameters
     ----------
@@ -273,25 +278,33 @@ def run_node(
         Releases hardware before the node is destroyed (e.g. torque off, port closed).
     """
     prog = Path(sys.argv[0]).name
-    # SIGTERM takes the same clean path as Ctrl-C. The signal is remembered: when it lands while rclpy is inside
-    # a C++ call (taking a message), pybind11 turns the KeyboardInterrupt into a RuntimeError ("Unable to
-    # convert call argument"), which after a signal is the interrupt, not a fault.
+    # A native crash (a segfault in a C extension) prints every thread's stack instead of a bare exit code.
+    faulthandler.enable()
+    # SIGINT and SIGTERM are handled here, in the main thread, between callbacks: the first one ends the spin
+    # loop below and the node shuts down in order (executor, cleanup, node, context). rclpy's own handlers are
+    # off, because they shut every context down from a thread of their own, under whatever the main thread is
+    # doing at that instant (taking a message, say). A second signal raises KeyboardInterrupt at once, for a
+    # callback that does not return; when that lands inside a C++ call, pybind11 turns it into a RuntimeError
+    # ("Unable to convert call argument"), which after a signal is the interrupt, not a fault.
     signalled: list[int] = []
 
     def interrupt(signum: int, _frame: object) -> None:
         signalled.append(signum)
-        raise KeyboardInterrupt
+        if len(signalled) > 1:
+            raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     node = None
     failed = False
     try:
         node = factory()
         executor.add_node(node)
-        executor.spin()
+        # Polled, so that a signal is seen within SIGNAL_POLL_S even when no message wakes the executor.
+        while not signalled and node.context.ok():
+            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
     except (StartupError, ParameterException) as exc:
         print(f"{prog}: {exc}", file=sys.stderr, flush=True)
         failed = True

@@ -1,12 +1,15 @@
-"""run_node's shutdown path: a signal that surfaces as a RuntimeError inside rclpy is still a clean exit."""
+"""run_node's shutdown path: signals end a node in order, in the main thread, and always as a clean exit."""
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import textwrap
 
 import pytest
+
+from bhr_ws.graph import DomainLease, ros_environment
 
 pytestmark = pytest.mark.integration
 
@@ -35,16 +38,91 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_a_signal_that_surfaces_as_runtime_error_is_a_clean_exit():
+@pytest.fixture
+def node_env(tmp_path):
+    """A node process's environment: its own leased ROS domain on loopback, logs under ``tmp_path``."""
+    lease = DomainLease()
+    yield ros_environment(lease.domain_id, tmp_path)
+    lease.release()
+
+
+def test_a_signal_that_surfaces_as_runtime_error_is_a_clean_exit(node_env):
     env_script = [sys.executable, "-c", SCRIPT]
-    result = subprocess.run(env_script, capture_output=True, text=True, timeout=60)
+    result = subprocess.run(env_script, capture_output=True, text=True, timeout=60, env=node_env)
     assert result.returncode == 0, result.stderr
     assert "cleaned up" in result.stdout and "Traceback" not in result.stderr
 
 
-def test_a_runtime_error_without_a_signal_still_fails():
+def test_a_runtime_error_without_a_signal_still_fails(node_env):
     script = SCRIPT.replace("signal.getsignal(signal.SIGINT)(signal.SIGINT, None)", "raise KeyboardInterrupt").replace(
         "except KeyboardInterrupt:\n                pass", "except KeyboardInterrupt:\n                pass"
     )
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, env=node_env)
     assert result.returncode != 0 and "RuntimeError" in result.stderr
+
+
+# A node with nothing to wake its executor: no timer, no subscription. The cleanup reports whether the context
+# was still up, i.e. whether the shutdown happened in order in the main thread rather than under it.
+QUIET = textwrap.dedent(
+    """
+    import sys
+    from rclpy.node import Node
+    from bhr_driver.node_utils import run_node
+
+    class Quiet(Node):
+        def __init__(self):
+            super().__init__("quiet")
+            print("ready", flush=True)
+
+    run_node(Quiet, cleanup=lambda node: print(f"cleanup, context ok: {node.context.ok()}", flush=True))
+    """
+)
+
+# A timer callback that never returns: the first signal cannot end the spin loop, the second interrupts it.
+STUCK = textwrap.dedent(
+    """
+    import time
+    from rclpy.node import Node
+    from bhr_driver.node_utils import run_node
+
+    class Stuck(Node):
+        def __init__(self):
+            super().__init__("stuck")
+            self.create_timer(0.01, self.tick)
+
+        def tick(self):
+            print("stuck", flush=True)
+            while True:
+                time.sleep(0.01)
+
+    run_node(Stuck, cleanup=lambda node: print("cleaned up", flush=True))
+    """
+)
+
+
+def _start(script: str, ready: str, env: dict[str, str]) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    assert proc.stdout is not None
+    line = proc.stdout.readline().decode()
+    assert line.strip() == ready, line + proc.stderr.read().decode()
+    return proc
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_ends_an_idle_node_in_order_in_the_main_thread(sig, node_env):
+    proc = _start(QUIET, "ready", node_env)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err.decode()
+    assert "cleanup, context ok: True" in out.decode(), out.decode() + err.decode()
+
+
+def test_a_second_signal_interrupts_a_callback_that_does_not_return(node_env):
+    proc = _start(STUCK, "stuck", node_env)
+    proc.send_signal(signal.SIGINT)
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(timeout=1.0)  # the first signal waits for the callback, which never returns
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err.decode()
+    assert "cleaned up" in out.decode() and "Traceback" not in err.decode()

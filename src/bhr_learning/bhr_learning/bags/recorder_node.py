@@ -134,7 +134,8 @@ class Recorder(Node):
     # -- end --------------------------------------------------------------------------------------
     def finish(self) -> None:
         """Drain the queue, finalise the bag and log what was recorded and dropped per topic."""
-        # By now the context is shut down: a node logger would try (and fail) to publish to /rosout.
+        # The closing lines go to stderr and the log file only: the context may already be shut down, and a node
+        # logger would then try (and fail) to publish to /rosout.
         logger = rclpy.logging.get_logger(f"{self.get_name()}.bag")
         writer = self._writer
         if writer is None:
