@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,25 @@ UNIT_SCALES = {
     # CMU ASF length unit, as used by the cgspeed BVH conversion of the CMU database.
     "cmu": 0.05644,
 }
+
+
+# Plausibility limits: beyond them a file is refused with a message rather than parsed into something that
+# exhausts memory downstream (a frame time in ms read as s, say, is resampled into millions of steps).
+#: Deepest joint nesting accepted (human skeletons are under 20 deep).
+MAX_DEPTH = 256
+#: Most joints (End Sites included) accepted.
+MAX_JOINTS = 4096
+#: Most frames accepted (a day of 120 Hz capture is about 10 million).
+MAX_FRAMES = 10_000_000
+#: Accepted seconds per frame: from 10 kHz capture to one frame a second.
+FRAME_TIME_RANGE_S = (1e-4, 1.0)
+#: Longest motion accepted, in seconds (frames x frame time).
+MAX_DURATION_S = 24 * 3600.0
+#: Largest magnitude of an OFFSET or channel value, in file units or degrees.
+MAX_MAGNITUDE = 1e7
+
+# A number as BVH writers print it: no digit-group underscores, no hex, no words such as "infinity".
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 
 class BvhError(ValueError):
@@ -180,12 +200,13 @@ class _Tokens:
 
     def number(self, what: str) -> float:
         token = self.take(what)
-        try:
-            value = float(token.text)
-        except ValueError:
-            raise self.error(token.line, f"expected {what} (a number), found {token.text!r}") from None
-        if not math.isfinite(value):
-            raise self.error(token.line, f"expected {what} (a finite number), found {token.text!r}")
+        if not _NUMBER.fullmatch(token.text):
+            finite = token.text.lower().lstrip("+-") not in ("nan", "inf", "infinity")
+            kind = "a number" if finite else "a finite number"
+            raise self.error(token.line, f"expected {what} ({kind}), found {token.text!r}")
+        value = float(token.text)
+        if not abs(value) <= MAX_MAGNITUDE:
+            raise self.error(token.line, f"{what} {token.text} is beyond {MAX_MAGNITUDE:g}; not a plausible length")
         return value
 
 
@@ -204,11 +225,37 @@ class _Builder:
     def add(self, joint: Joint, line: int) -> int:
         if joint.name in self.lines:
             raise self.tokens.error(line, f"joint name {joint.name!r} already used at line {self.lines[joint.name]}")
+        if len(self.joints) >= MAX_JOINTS:
+            raise self.tokens.error(line, f"more than {MAX_JOINTS} joints; not a plausible skeleton")
         self.lines[joint.name] = line
         self.joints.append(joint)
         return len(self.joints) - 1
 
-    def joint(self, keyword: _Token, parent: int) -> None:
+    def hierarchy(self, root: _Token) -> None:
+        """The ROOT joint and everything below it, depth first with an explicit stack (any depth up to
+        :data:`MAX_DEPTH`, without recursion)."""
+        tok = self.tokens
+        stack = [self.open_joint(root, -1)]  # (index, name, line of its '{') of each joint still open
+        while stack:
+            index, name, opened = stack[-1]
+            token = tok.take(f"JOINT, End Site or '}}' closing joint {name!r} (opened at line {opened})")
+            if token.text == "JOINT":
+                if len(stack) >= MAX_DEPTH:
+                    raise tok.error(token.line, f"joints nested deeper than {MAX_DEPTH}; not a plausible skeleton")
+                stack.append(self.open_joint(token, index))
+            elif token.text == "End":
+                self.end_site(token, index, name)
+            elif token.text == "}":
+                stack.pop()
+            else:
+                raise tok.error(
+                    token.line,
+                    f"expected JOINT, End Site or '}}' closing joint {name!r} (opened at line {opened}), "
+                    f"found {token.text!r}",
+                )
+
+    def open_joint(self, keyword: _Token, parent: int) -> tuple[int, str, int]:
+        """A ROOT or JOINT header up to its channels; returns (index, name, line of its '{')."""
         tok = self.tokens
         name_tokens = tok.rest_of_line(keyword.line)
         if not name_tokens:
@@ -220,30 +267,16 @@ class _Builder:
         channels = self.channels(head, name)
         index = self.add(Joint(name, parent, offset, channels, self.columns), keyword.line)
         self.columns += len(channels)
-        while True:
-            token = tok.take(f"JOINT, End Site or '}}' closing joint {name!r} (opened at line {opened.line})")
-            if token.text == "JOINT":
-                self.joint(token, index)
-            elif token.text == "End":
-                self.end_site(token, index, name)
-            elif token.text == "}":
-                return
-            else:
-                raise tok.error(
-                    token.line,
-                    f"expected JOINT, End Site or '}}' closing joint {name!r} (opened at line {opened.line}), "
-                    f"found {token.text!r}",
-                )
+        return index, name, opened.line
 
     def channels(self, head: _Token, name: str) -> tuple[str, ...]:
         tok = self.tokens
         words = tok.rest_of_line(head.line)
         if not words:
             raise tok.error(head.line, "expected a channel count after CHANNELS")
-        try:
-            count = int(words[0].text)
-        except ValueError:
-            raise tok.error(head.line, f"expected a channel count (an integer), found {words[0].text!r}") from None
+        if not words[0].text.isdigit():
+            raise tok.error(head.line, f"expected a channel count (an integer), found {words[0].text!r}")
+        count = int(words[0].text)
         names = tuple(w.text for w in words[1:])
         if count != len(names):
             raise tok.error(head.line, f"CHANNELS declares {count} channels but lists {len(names)}: {' '.join(names)}")
@@ -302,7 +335,7 @@ def parse_bvh(text: str, *, scale: float = 1.0, source: str = "<string>") -> Mot
     tok.expect("HIERARCHY")
     builder = _Builder(tok, scale)
     root = tok.expect("ROOT")
-    builder.joint(root, -1)
+    builder.hierarchy(root)
     after = tok.take("MOTION after the hierarchy")
     if after.text != "MOTION":
         raise tok.error(after.line, f"expected MOTION after the hierarchy (one ROOT), found {after.text!r}")
@@ -337,23 +370,34 @@ def _parse_motion(lines: Sequence[str], motion_line: int, columns: int, source: 
     joined = " ".join(words).replace("Frames:", "Frames: ", 1).split()
     if len(joined) != 2 or joined[0] != "Frames:":
         raise error(n, f"expected 'Frames: <count>', found {' '.join(words)!r}")
-    try:
-        count = int(joined[1])
-    except ValueError:
-        raise error(n, f"expected an integer frame count, found {joined[1]!r}") from None
+    if not joined[1].lstrip("+-").isdigit():
+        raise error(n, f"expected an integer frame count, found {joined[1]!r}")
+    count = int(joined[1])
     if count <= 0:
         raise error(n, f"the file has {count} frames; a motion needs at least one")
+    if count > MAX_FRAMES:
+        raise error(n, f"the file says {count} frames, more than {MAX_FRAMES}; not a plausible capture")
     frames_line = n
     n, words = next_line("'Frame Time: <seconds>'")
     joined = " ".join(words).replace("Time:", "Time: ", 1).split()
     if len(joined) != 3 or joined[:2] != ["Frame", "Time:"]:
         raise error(n, f"expected 'Frame Time: <seconds>', found {' '.join(words)!r}")
-    try:
-        frame_time = float(joined[2])
-    except ValueError:
-        raise error(n, f"expected a frame time in seconds, found {joined[2]!r}") from None
-    if not (math.isfinite(frame_time) and frame_time > 0):
+    if not _NUMBER.fullmatch(joined[2]):
+        raise error(n, f"expected a frame time in seconds, found {joined[2]!r}")
+    frame_time = float(joined[2])
+    if not frame_time > 0:
         raise error(n, f"expected a positive frame time, found {joined[2]!r}")
+    low, high = FRAME_TIME_RANGE_S
+    if not low <= frame_time <= high:
+        raise error(
+            n,
+            f"frame time {joined[2]} s is outside {low:g}-{high:g} s per frame (milliseconds instead of seconds?); "
+            "not a plausible capture",
+        )
+    if count * frame_time > MAX_DURATION_S:
+        raise error(
+            n, f"{count} frames of {joined[2]} s last {count * frame_time:.0f} s, more than {MAX_DURATION_S:.0f} s"
+        )
     rows = list(it)
     if len(rows) < count:
         raise error(
@@ -367,12 +411,12 @@ def _parse_motion(lines: Sequence[str], motion_line: int, columns: int, source: 
             raise error(n, f"expected {columns} values in a frame line (one per channel), found {len(words)}")
     try:
         values = np.array([w for _, words in rows for w in words], dtype=np.float64)
+        if any("_" in w for _, words in rows for w in words):
+            raise ValueError("a digit-group underscore")  # numpy reads "1_000" as 1000; a BVH writer never wrote it
     except ValueError:
         for n, words in rows:
             for word in words:
-                try:
-                    float(word)
-                except ValueError:
+                if not _NUMBER.fullmatch(word) and word.lower().lstrip("+-") not in ("nan", "inf", "infinity"):
                     raise error(n, f"expected a number in the frame line, found {word!r}") from None
         raise  # unreachable: the loop finds the token numpy refused
     values = values.reshape(count, columns)
@@ -380,6 +424,12 @@ def _parse_motion(lines: Sequence[str], motion_line: int, columns: int, source: 
     if not finite.all():
         row, col = np.argwhere(~finite)[0]
         raise error(rows[row][0], f"expected finite values, found {rows[row][1][col]!r} (channel {col + 1})")
+    too_big = np.abs(values) > MAX_MAGNITUDE
+    if too_big.any():
+        row, col = np.argwhere(too_big)[0]
+        raise error(
+            rows[row][0], f"value {rows[row][1][col]} (channel {col + 1}) is beyond {MAX_MAGNITUDE:g}; not plausible"
+        )
     return values, frame_time
 
 
