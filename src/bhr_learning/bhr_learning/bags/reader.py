@@ -2,7 +2,10 @@
 
 Opens a rosbag2 directory (``metadata.yaml`` plus MCAP or SQLite files) or a bare ``.mcap`` through
 ``rosbags`` (its storage readers and its ROS 2 Jazzy type store for CDR decoding); types the store lacks are
-registered from the definitions stored in the bag. Every problem with an input (missing, empty, truncated,
+registered from the definitions stored in the bag. A bare ``.mcap`` takes its bag metadata (QoS, custom data,
+distro) from its ``rosbag2`` record when it has one (:mod:`~bhr_learning.bags.bag_record`), else from its
+MCAP summary alone; a record that does not parse is a warning (:attr:`BagReader.warnings`), not an error,
+since the messages are still readable. Every problem with an input (missing, empty, truncated,
 not a bag, unknown message type) is one :class:`~bhr_learning.bags.common.BagError` whose message names the
 file and says what is wrong, and for a cut-off recording names ``bhr bag recover``.
 See docs/design.md, "Experience on disk".
@@ -19,6 +22,7 @@ from typing import Any
 
 import yaml
 
+from bhr_learning.bags.bag_record import BagRecordError, read_bag_record
 from bhr_learning.bags.common import BagError, base_typestore, parse_qos
 from bhr_learning.bags.mcap_records import MAGIC
 
@@ -124,6 +128,16 @@ class BagReader:
 
     Use as a context manager. ``skipped`` counts messages :meth:`decoded` skipped per topic (only with
     ``skip_errors=True``).
+
+    Attributes
+    ----------
+    metadata : dict
+        The bag metadata (``rosbag2_bagfile_information``) from ``metadata.yaml``, or for a bare ``.mcap``
+        from its ``rosbag2`` record; empty when there is neither.
+    metadata_source : str
+        Where :attr:`metadata` came from: ``"metadata.yaml"``, ``"rosbag2 record"`` or ``"MCAP summary"``.
+    warnings : list of str
+        Problems that did not stop reading (a malformed ``rosbag2`` record).
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -132,7 +146,15 @@ class BagReader:
         self.path = _resolve(path)
         self.skipped: collections.Counter[str] = collections.Counter()
         self._readers: list[Any] = []
-        meta = _read_metadata(self.path) if self.path.is_dir() else {}
+        self.warnings: list[str] = []
+        self.ros_distro = ""
+        if self.path.is_dir():
+            meta = _read_metadata(self.path)
+            self.metadata_source = "metadata.yaml"
+        else:
+            meta = self._record_metadata()
+        self.metadata = meta
+        self.ros_distro = self.ros_distro or str(meta.get("ros_distro") or "")
         if meta.get("compression_mode"):
             raise BagError(
                 f"{self.path}: rosbag2 {meta['compression_mode']}-level compression is not supported; "
@@ -163,6 +185,27 @@ class BagReader:
                 digest = listed.get("type_description_hash") or conn.digest
                 self.topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, count, qos, digest)
         self._typestore: Any = None
+
+    def _record_metadata(self) -> dict[str, Any]:
+        self.metadata_source = "MCAP summary"
+        if self.path.suffix != ".mcap":
+            return {}
+        try:
+            record = read_bag_record(self.path)
+        except BagRecordError as exc:
+            self.warnings.append(f"{exc}; using the MCAP summary alone")
+            return {}
+        if record is None:
+            return {}
+        self.metadata_source = "rosbag2 record"
+        self.ros_distro = record.ros_distro
+        return record.info
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """The bag's ``custom_data`` (what the recorder dropped, what recovery did); empty if none is known."""
+        custom = self.metadata.get("custom_data") or {}
+        return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
 
     def __enter__(self) -> BagReader:
         return self

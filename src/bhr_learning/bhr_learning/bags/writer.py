@@ -6,7 +6,9 @@ that a real ``ros2 bag play`` accepts. :class:`BagWriter` writes through
 ``chunk_period_s`` seconds, each written whole with its CRC as soon as it closes) with message
 definitions, type hashes and QoS in the form rosbags and rosbag2 write them. ``metadata.yaml`` is written
 when the bag opens and again every ``metadata_period_s`` while recording, counting only messages already
-on disk, so even a bag cut off by SIGKILL or a power loss lists its files and topics.
+on disk, so even a bag cut off by SIGKILL or a power loss lists its files and topics. Every ``.mcap`` file also
+carries the same metadata in a ``rosbag2`` MCAP metadata record (:mod:`~bhr_learning.bags.bag_record`), written
+when the file opens and again just before it closes, as rosbag2 does, so a bare file still describes its bag.
 :class:`ThreadedBagWriter` feeds a writer from subscription callbacks through a bounded queue.
 See docs/design.md, "Experience on disk".
 """
@@ -25,10 +27,19 @@ from typing import Any
 
 import yaml
 
+from bhr_learning.bags.bag_record import RECORD_NAME, ROS_DISTRO, record_items
 from bhr_learning.bags.common import BagError, TopicSpec, qos_dicts, qos_text
 from bhr_learning.bags.mcap_writer import McapWriter
 
-__all__ = ["METADATA_VERSION", "BagSummary", "BagWriter", "FileStats", "ThreadedBagWriter", "metadata_yaml"]
+__all__ = [
+    "METADATA_VERSION",
+    "BagSummary",
+    "BagWriter",
+    "FileStats",
+    "ThreadedBagWriter",
+    "bag_metadata",
+    "metadata_yaml",
+]
 
 METADATA_VERSION = 9
 
@@ -128,6 +139,7 @@ class BagWriter:
         self._schema_ids = {}
         for index, spec in enumerate(self.topics):
             self._add_channel(index + 1, spec)
+        self._mcap.add_metadata(RECORD_NAME, record_items(self._metadata(final=False)))
 
     def _add_channel(self, topic_id: int, spec: TopicSpec) -> None:
         assert self._mcap is not None
@@ -178,6 +190,8 @@ class BagWriter:
     def _finish_file(self) -> None:
         mcap = self._mcap
         assert mcap is not None
+        # The closing record: the bag as it stands now (this file's messages all counted; finish() writes them).
+        mcap.add_metadata(RECORD_NAME, record_items(self._metadata(final=True)))
         mcap.finish()
         self._done.append(FileStats(mcap.path.name, mcap.start_time, mcap.end_time, mcap.message_count))
         for cid, n in mcap.channel_counts.items():
@@ -196,10 +210,13 @@ class BagWriter:
         start, end = (mcap.start_time, mcap.end_time) if final else (mcap.flushed_start, mcap.flushed_end)
         return FileStats(mcap.path.name, start if total else 0, end if total else 0, total), counts
 
-    def _write_metadata(self, final: bool) -> None:
+    def _metadata(self, final: bool) -> dict[str, Any]:
         current, counts = self._current(final)
         files = self._done + ([current] if current is not None else [])
-        text = metadata_yaml(self.topics, counts, files, self.custom_data)
+        return bag_metadata(self.topics, counts, files, self.custom_data)
+
+    def _write_metadata(self, final: bool) -> None:
+        text = _dump(self._metadata(final))
         tmp = self.path / "metadata.yaml.tmp"
         tmp.write_text(text)
         tmp.replace(self.path / "metadata.yaml")
@@ -232,7 +249,18 @@ class BagWriter:
 def metadata_yaml(
     topics: Sequence[TopicSpec], counts: Sequence[int], files: Sequence[FileStats], custom: dict[str, str]
 ) -> str:
-    """The text of a rosbag2 ``metadata.yaml`` (version 9, storage ``mcap``).
+    """The text of a rosbag2 ``metadata.yaml`` (version 9, storage ``mcap``); arguments as :func:`bag_metadata`."""
+    return _dump(bag_metadata(topics, counts, files, custom))
+
+
+def _dump(info: dict[str, Any]) -> str:
+    return yaml.safe_dump({"rosbag2_bagfile_information": info}, default_flow_style=False, sort_keys=False)
+
+
+def bag_metadata(
+    topics: Sequence[TopicSpec], counts: Sequence[int], files: Sequence[FileStats], custom: dict[str, str]
+) -> dict[str, Any]:
+    """What ``metadata.yaml`` (version 9) holds under ``rosbag2_bagfile_information``, and a ``rosbag2`` record.
 
     Parameters
     ----------
@@ -278,9 +306,9 @@ def metadata_yaml(
             for f in files
         ],
         "custom_data": dict(custom),
-        "ros_distro": "jazzy",
+        "ros_distro": ROS_DISTRO,
     }
-    return yaml.safe_dump({"rosbag2_bagfile_information": info}, default_flow_style=False, sort_keys=False)
+    return info
 
 
 class ThreadedBagWriter:
