@@ -155,6 +155,10 @@ def test_round_trip_through_recorder_bag_and_datasets(ros_graph, tmp_path):
         assert reader.get_summary().statistics.message_count == 86
     assert per_topic == counts
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    # The file carries the same metadata in its rosbag2 record, so it still describes the bag on its own.
+    with open(mcap_file, "rb") as f:
+        (*_, closing) = [m.metadata for m in make_reader(f).iter_metadata() if m.name == "rosbag2"]
+    assert closing["ROS_DISTRO"] == "jazzy" and yaml.safe_load(closing["serialized_metadata"]) == meta
     listed = [t["topic_metadata"] for t in meta["topics_with_message_count"]]
     qos = {t["name"]: t["offered_qos_profiles"] for t in listed}
     assert qos["/camera/image_raw"][0]["reliability"] == "reliable"

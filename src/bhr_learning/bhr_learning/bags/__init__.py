@@ -4,7 +4,8 @@ The ``recorder`` node writes every stage's bags, :mod:`bhr_learning.datasets` an
 ``bhr bag play`` replays them. A bag is a rosbag2 directory (``metadata.yaml`` version 9 plus
 ``<name>_<n>.mcap`` files); a bare ``.mcap`` file reads as well. From the bytes up:
 :mod:`~bhr_learning.bags.mcap_records`, :mod:`~bhr_learning.bags.mcap_writer`, :mod:`~bhr_learning.bags.mcap_scan`;
-:mod:`~bhr_learning.bags.common`, :mod:`~bhr_learning.bags.writer`, :mod:`~bhr_learning.bags.reader`,
+:mod:`~bhr_learning.bags.common`, :mod:`~bhr_learning.bags.bag_record` (the ``rosbag2`` record in each file),
+:mod:`~bhr_learning.bags.writer`, :mod:`~bhr_learning.bags.reader`,
 :mod:`~bhr_learning.bags.info`, :mod:`~bhr_learning.bags.recover`; the ROS edges, imported only where rclpy
 runs: :mod:`~bhr_learning.bags.ros_types`, :mod:`~bhr_learning.bags.recorder_node`,
 :mod:`~bhr_learning.bags.player`, :mod:`~bhr_learning.bags.cli` (``bhr bag info/play/recover``).

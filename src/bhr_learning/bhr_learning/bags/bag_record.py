@@ -6,7 +6,8 @@ holds under ``rosbag2_bagfile_information``. It writes one when the file opens a
 a reader takes the last. In a split bag each file's closing record describes the bag as it stood when that
 file closed (the files so far, their counts). :class:`~bhr_learning.bags.writer.BagWriter` writes the same;
 :func:`read_bag_record` reads it back (from the summary's metadata index, or by a scan when a file has no
-summary). See docs/design.md, "Experience on disk".
+summary). Before 0.25 (Humble, Iron) rosbag2 wrote the record with ``ROS_DISTRO`` alone; such a record gives
+the distro and nothing else. See docs/design.md, "Experience on disk".
 """
 
 from __future__ import annotations
@@ -43,7 +44,10 @@ class BagRecordError(BagError):
 
 @dataclass(frozen=True)
 class BagRecord:
-    """A parsed ``rosbag2`` record: the distro and the bag metadata (``rosbag2_bagfile_information``)."""
+    """A parsed ``rosbag2`` record: the distro and the bag metadata (``rosbag2_bagfile_information``).
+
+    ``info`` is empty for a record of rosbag2 before 0.25 (Humble, Iron), which holds only ``ROS_DISTRO``.
+    """
 
     ros_distro: str
     info: dict[str, Any]
@@ -61,7 +65,7 @@ class BagRecord:
         """Topic name to its ``topic_metadata`` (type, QoS, type hash) with ``message_count`` added."""
         return {
             t["topic_metadata"]["name"]: {**t["topic_metadata"], "message_count": t.get("message_count", 0)}
-            for t in self.info["topics_with_message_count"]
+            for t in self.info.get("topics_with_message_count") or []
         }
 
     @property
@@ -79,7 +83,9 @@ def parse_record(items: dict[str, str], where: str) -> BagRecord:
     """A :class:`BagRecord` from a record's map; BagRecordError naming ``where`` if it is not rosbag2 metadata."""
     text = items.get("serialized_metadata")
     if text is None:
-        raise BagRecordError(f"{where}: the rosbag2 metadata record has no serialized_metadata")
+        if items.get("ROS_DISTRO"):  # what rosbag2 before 0.25 (Humble, Iron) writes: the distro alone
+            return BagRecord(items["ROS_DISTRO"], {})
+        raise BagRecordError(f"{where}: the rosbag2 metadata record has neither serialized_metadata nor ROS_DISTRO")
     try:
         info = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -1,14 +1,15 @@
 """``bhr bag``: look into, replay and repair the bags the recorder writes.
 
 ``bhr bag info PATH``
-    Topics, types, message counts, duration, start and end (a bag directory or a bare ``.mcap``).
+    Topics, types, offered QoS, message counts, duration, start and end, custom data (a bag directory, or a bare
+    ``.mcap``, which describes its bag through its ``rosbag2`` metadata record).
 ``bhr bag play PATH``
     Publish the messages again with their original timing (``--rate``, ``--topics``, ``--remap OLD:=NEW``,
     ``--clock [HZ]``, ``--wait-subscribers N`` with ``--wait-timeout S``), on the ROS domain of the
     environment (``ROS_DOMAIN_ID``).
 ``bhr bag recover PATH``
-    Rebuild a bag cut off by SIGKILL or a power loss from its intact chunks; reports what was recovered
-    and what was lost.
+    Rebuild a bag cut off by SIGKILL or a power loss from its intact chunks (custom data and QoS from
+    metadata.yaml or, without it, from the files' ``rosbag2`` records); reports what was recovered and what was lost.
 
 Registered into the ``bhr`` command by :func:`add_bag_parser`.
 """

@@ -197,8 +197,9 @@ class BagReader:
             return {}
         if record is None:
             return {}
-        self.metadata_source = "rosbag2 record"
         self.ros_distro = record.ros_distro
+        if record.info:
+            self.metadata_source = "rosbag2 record"
         return record.info
 
     @property

@@ -1,8 +1,11 @@
 """``bhr bag recover``: a bag cut off by SIGKILL or a power loss, rebuilt from the intact chunks of its files.
 
 Each file is scanned from the start (:func:`~bhr_learning.bags.mcap_scan.scan_mcap`), every intact chunk
-(CRC checked) is kept, the file is rewritten with a summary and index (the original is kept beside it as
-``<file>.damaged``), and ``metadata.yaml`` is rebuilt from what was recovered. What a crash loses is at
+(CRC checked) is kept, the file is rewritten with a summary, an index and a fresh ``rosbag2`` metadata record
+(the original is kept beside it as ``<file>.damaged``), and ``metadata.yaml`` is rebuilt from what was
+recovered. Custom data (the recorder's drop counts) and offered QoS come from the old ``metadata.yaml``, or,
+when it is missing or damaged, from the last readable ``rosbag2`` record in the files
+(:mod:`~bhr_learning.bags.bag_record`). What a crash loses is at
 most the chunk that was still in memory, plus a chunk that was being written at that instant.
 See docs/design.md, "Experience on disk".
 """
@@ -10,7 +13,6 @@ See docs/design.md, "Experience on disk".
 from __future__ import annotations
 
 import collections
-import contextlib
 import os
 import re
 from dataclasses import dataclass, field
@@ -19,11 +21,12 @@ from typing import Any
 
 import yaml
 
+from bhr_learning.bags.bag_record import RECORD_NAME, BagRecord, BagRecordError, parse_record, record_items
 from bhr_learning.bags.common import BagError, TopicSpec, parse_qos
 from bhr_learning.bags.mcap_records import MAGIC, McapError
-from bhr_learning.bags.mcap_scan import scan_mcap
+from bhr_learning.bags.mcap_scan import ScanReport, scan_mcap
 from bhr_learning.bags.mcap_writer import McapWriter
-from bhr_learning.bags.writer import FileStats, metadata_yaml
+from bhr_learning.bags.writer import FileStats, bag_metadata, metadata_yaml
 
 __all__ = ["FileRecovery", "RecoveryReport", "recover_bag"]
 
@@ -53,6 +56,8 @@ class RecoveryReport:
     files: list[FileRecovery] = field(default_factory=list)
     metadata_written: bool = False
     listed_before: int | None = None  # messages the old metadata.yaml counted (written while recording)
+    metadata_from: str = ""  # where custom data and QoS came from: metadata.yaml, a file's rosbag2 record, or none
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def messages(self) -> int:
@@ -87,6 +92,10 @@ class RecoveryReport:
             lines.append(f"  {topic}: {n}")
         if self.listed_before is not None:
             lines.append(f"  (metadata.yaml written during recording listed {self.listed_before} messages on disk)")
+        if self.metadata_from:
+            lines.append(f"  custom data and QoS kept from {self.metadata_from}")
+        for warning in self.warnings:
+            lines.append(f"  warning: {warning}")
         lines.append(
             "  Messages still in the recorder's memory (its open chunk) when it died were never on disk "
             "and cannot be recovered."
@@ -105,14 +114,19 @@ def _split_index(name: str) -> tuple[int, str]:
 class _Found:
     """What one scanned file holds: its channels and schemas, messages per channel, time range."""
 
-    channels: dict[int, Any]
-    schemas: dict[int, Any]
+    scan: ScanReport
     counts: collections.Counter[int]
     stats: FileStats
+    intact: bool
+    result: FileRecovery
+
+    @property
+    def per_topic(self) -> dict[str, int]:
+        return self.result.per_topic
 
 
-def _recover_file(path: Path) -> tuple[FileRecovery, _Found]:
-    """Scan one file and, unless it is intact, rewrite it from its intact chunks."""
+def _scan_file(path: Path) -> _Found:
+    """Scan one file from the start: what it holds and whether it is intact."""
     counts: collections.Counter[int] = collections.Counter()
     times = [2**63, 0]
 
@@ -128,28 +142,6 @@ def _recover_file(path: Path) -> tuple[FileRecovery, _Found]:
     except OSError as exc:
         raise BagError(f"{path}: cannot read: {exc}") from None
     intact = scan.complete and not scan.problems and not scan.chunks_damaged and _has_footer(path)
-    backup = None
-    if not intact:
-        tmp = path.with_name(path.name + ".recovering")
-        tmp.unlink(missing_ok=True)
-        out = McapWriter(tmp, library="bhr_learning recover", chunk_size=4 << 20, chunk_period_s=0)
-        for sid, schema in sorted(scan.schemas.items()):
-            out.add_schema(schema.name, schema.encoding, schema.data, schema_id=sid)
-        for cid, ch in sorted(scan.channels.items()):
-            schema_id = ch.schema_id if ch.schema_id in scan.schemas else 0
-            out.add_channel(ch.topic, schema_id, ch.message_encoding, ch.metadata, channel_id=cid)
-
-        def copy(cid: int, log_time: int, pub: int, data: memoryview) -> None:
-            if cid in out.channels:
-                out.add_message(cid, log_time, data, publish_time=pub)
-
-        scan_mcap(path, copy)
-        for name, items in scan.metadata:
-            out.add_metadata(name, items)
-        out.finish()
-        backup = path.with_name(path.name + ".damaged")
-        path.replace(backup)
-        tmp.replace(path)
     per_topic = {scan.channels[c].topic: n for c, n in counts.items() if c in scan.channels}
     orphans = sum(n for c, n in counts.items() if c not in scan.channels)
     problems = list(scan.problems)
@@ -163,13 +155,94 @@ def _recover_file(path: Path) -> tuple[FileRecovery, _Found]:
         scan.chunks_damaged,
         scan.trailing_bytes,
         not intact,
-        backup,
+        None,
         problems,
         scan.lost_time_range,
         times[1] if counts else 0,
     )
     stats = FileStats(path.name, times[0] if counts else 0, times[1] if counts else 0, result.messages)
-    return result, _Found(scan.channels, scan.schemas, counts, stats)
+    return _Found(scan, counts, stats, intact, result)
+
+
+def _rewrite_file(found: _Found, record: dict[str, str]) -> None:
+    """Rewrite a damaged file from its intact chunks, with a summary, an index and a fresh ``rosbag2`` record."""
+    path, scan = found.result.path, found.scan
+    tmp = path.with_name(path.name + ".recovering")
+    tmp.unlink(missing_ok=True)
+    out = McapWriter(tmp, library="bhr_learning recover", chunk_size=4 << 20, chunk_period_s=0)
+    for sid, schema in sorted(scan.schemas.items()):
+        out.add_schema(schema.name, schema.encoding, schema.data, schema_id=sid)
+    for cid, ch in sorted(scan.channels.items()):
+        schema_id = ch.schema_id if ch.schema_id in scan.schemas else 0
+        out.add_channel(ch.topic, schema_id, ch.message_encoding, ch.metadata, channel_id=cid)
+
+    def copy(cid: int, log_time: int, pub: int, data: memoryview) -> None:
+        if cid in out.channels:
+            out.add_message(cid, log_time, data, publish_time=pub)
+
+    scan_mcap(path, copy)
+    for name, items in scan.metadata:
+        if name != RECORD_NAME:  # the old rosbag2 records described the bag before the crash
+            out.add_metadata(name, items)
+    out.add_metadata(RECORD_NAME, record)
+    out.finish()
+    backup = path.with_name(path.name + ".damaged")
+    path.replace(backup)
+    tmp.replace(path)
+    found.result.backup = backup
+
+
+def _last_record(found: list[_Found], warnings: list[str]) -> tuple[BagRecord | None, str]:
+    """The last readable ``rosbag2`` record in file order (a malformed one is a warning), and its file's name."""
+    last: tuple[BagRecord | None, str] = (None, "")
+    for f in found:
+        for name, items in f.scan.metadata:
+            if name != RECORD_NAME:
+                continue
+            try:
+                record = parse_record(items, str(f.result.path))
+            except BagRecordError as exc:
+                warnings.append(f"{exc}; not used")
+                continue
+            if record.info:  # a record with the distro alone (rosbag2 before 0.25) holds nothing to keep
+                last = (record, f.result.path.name)
+    return last
+
+
+def _topics(found: list[_Found], listed: dict[str, dict[str, Any]], warnings: list[str]) -> list[TopicSpec]:
+    """The topics of the scanned files; QoS and type hash fall back to ``listed`` (the bag metadata's topics)."""
+    topics: dict[str, TopicSpec] = {}
+    for f in found:
+        for ch in f.scan.channels.values():
+            if ch.topic in topics:
+                continue
+            schema = f.scan.schemas.get(ch.schema_id)
+            known = listed.get(ch.topic, {})
+            qos_text = ch.metadata.get("offered_qos_profiles") or known.get("offered_qos_profiles") or ""
+            try:
+                qos = parse_qos(qos_text)
+            except Exception as exc:  # a QoS text rosbags cannot parse: keep the topic, say so
+                warnings.append(f"{ch.topic}: offered QoS unreadable ({exc}); written without QoS")
+                qos = ()
+            topics[ch.topic] = TopicSpec(
+                ch.topic,
+                schema.name if schema is not None else str(known.get("type", "")),
+                qos,
+                schema.data.decode(errors="replace") if schema is not None else "",
+                ch.metadata.get("topic_type_hash") or str(known.get("type_description_hash") or ""),
+            )
+    return list(topics.values())
+
+
+def _rebuild(found: list[_Found], specs: list[TopicSpec], custom: dict[str, str]) -> None:
+    """Rewrite every damaged file; each gets the record of the bag as it stood when that file closes (as rosbag2)."""
+    totals: collections.Counter[str] = collections.Counter()
+    for i, f in enumerate(found):
+        totals.update(f.per_topic)
+        if f.intact:
+            continue
+        info = bag_metadata(specs, [totals[t.name] for t in specs], [g.stats for g in found[: i + 1]], custom)
+        _rewrite_file(f, record_items(info))
 
 
 def _has_footer(path: Path) -> bool:
@@ -195,41 +268,51 @@ def recover_bag(path: str | os.PathLike[str]) -> RecoveryReport:
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")
     report = RecoveryReport(path)
-    if path.is_file():
-        result, _ = _recover_file(path)
-        report.files.append(result)
-        return report
-    old_custom: dict[str, str] = {}
-    listed: list[str] = []
     meta_path = path / "metadata.yaml"
-    if meta_path.exists():
-        with contextlib.suppress(Exception):
-            info = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
-            listed = [Path(n).name for n in info.get("relative_file_paths") or []]
-            old_custom = dict(info.get("custom_data") or {})
-            report.listed_before = int(info.get("message_count", 0))
-    names = sorted({*listed, *(p.name for p in path.glob("*.mcap"))}, key=_split_index)
-    names = [n for n in names if (path / n).exists()]
+    meta: dict[str, Any] | None = None
+    if path.is_dir() and meta_path.exists():
+        try:
+            meta = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
+            if not isinstance(meta, dict):
+                raise TypeError("rosbag2_bagfile_information is not a mapping")
+            report.listed_before = int(meta.get("message_count", 0))
+        except Exception as exc:  # any damage: fall back to the files' rosbag2 records
+            report.warnings.append(f"{meta_path} is unreadable ({type(exc).__name__}: {exc}); not used")
+            meta = None
+    if path.is_file():
+        names, folder = [path.name], path.parent
+    else:
+        listed = [Path(str(n)).name for n in (meta or {}).get("relative_file_paths") or []]
+        names = sorted({*listed, *(p.name for p in path.glob("*.mcap"))}, key=_split_index)
+        names = [n for n in names if (path / n).exists()]
+        folder = path
     if not names:
         raise BagError(f"{path}: nothing to recover (no .mcap file in the directory)")
-    topics: dict[str, TopicSpec] = {}
-    counts: collections.Counter[str] = collections.Counter()
-    files: list[FileStats] = []
-    for name in names:
-        result, found = _recover_file(path / name)
-        report.files.append(result)
-        for cid, ch in found.channels.items():
-            schema = found.schemas.get(ch.schema_id)
-            msgtype = schema.name if schema is not None else ""
-            if ch.topic not in topics:
-                qos = parse_qos(ch.metadata.get("offered_qos_profiles", ""))
-                msgdef = schema.data.decode(errors="replace") if schema is not None else ""
-                topics[ch.topic] = TopicSpec(ch.topic, msgtype, qos, msgdef, ch.metadata.get("topic_type_hash", ""))
-            counts[ch.topic] += found.counts.get(cid, 0)
-        files.append(found.stats)
-    specs = list(topics.values())
-    old_custom["bhr.recovered"] = f"{report.messages} messages recovered by bhr bag recover"
-    text = metadata_yaml(specs, [counts[t.name] for t in specs], files, old_custom)
+    found = [_scan_file(folder / name) for name in names]
+    report.files = [f.result for f in found]
+    if meta is not None:
+        report.metadata_from = "metadata.yaml"
+    else:
+        record, where = _last_record(found, report.warnings)
+        if record is not None:
+            meta = record.info
+            report.metadata_from = f"the rosbag2 record in {where}"
+    meta = meta or {}
+    custom = {str(k): str(v) for k, v in (meta.get("custom_data") or {}).items()}
+    custom["bhr.recovered"] = f"{report.messages} messages recovered by bhr bag recover"
+    listed_topics = {
+        t["topic_metadata"]["name"]: t["topic_metadata"]
+        for t in meta.get("topics_with_message_count") or []
+        if isinstance(t, dict) and isinstance(t.get("topic_metadata"), dict) and "name" in t["topic_metadata"]
+    }
+    specs = _topics(found, listed_topics, report.warnings)
+    _rebuild(found, specs, custom)
+    if path.is_file():
+        return report
+    totals: collections.Counter[str] = collections.Counter()
+    for f in found:
+        totals.update(f.per_topic)
+    text = metadata_yaml(specs, [totals[t.name] for t in specs], [f.stats for f in found], custom)
     if meta_path.exists():
         meta_path.replace(path / "metadata.yaml.before-recover")
     meta_path.write_text(text)
