@@ -140,6 +140,17 @@ MALFORMED = [
     ("truncated frames", lambda t: t.replace("Frames: 3", "Frames: 5"), 21, "ends after 3"),
     ("truncated hierarchy", lambda t: t[: t.index("End Site")], 9, "end of the file"),
     ("empty file", lambda t: "", 1, "'HIERARCHY'"),
+    # Implausible content: refused where it is, before anything downstream sizes an array by it.
+    ("frame time in ms", lambda t: t.replace("Frame Time: 0.5", "Frame Time: 8.333"), 18, "milliseconds instead"),
+    ("frame time too small", lambda t: t.replace("Frame Time: 0.5", "Frame Time: 1e-9"), 18, "outside 0.0001-1 s"),
+    ("huge frame count", lambda t: t.replace("Frames: 3", "Frames: 99999999999"), 17, "not a plausible capture"),
+    ("huge offset", lambda t: t.replace("OFFSET 0 1 0", "OFFSET 0 1e300 0"), 8, "OFFSET y 1e300 is beyond 1e+07"),
+    ("huge value", lambda t: t.replace("1 2 3 0", "1 2 3e12 0"), 19, "value 3e12 (channel 3) is beyond"),
+    ("underscore in a value", lambda t: t.replace("1 2 3 0", "1_000 2 3 0"), 19, "found '1_000'"),
+    ("underscore in an offset", lambda t: t.replace("OFFSET 0 1 0", "OFFSET 0 1_0 0"), 8, "found '1_0'"),
+    ("underscore in the frame count", lambda t: t.replace("Frames: 3", "Frames: 0_3"), 17, "integer frame count"),
+    ("hex value", lambda t: t.replace("1 2 3 0", "0x1 2 3 0"), 19, "found '0x1'"),
+    ("word infinity", lambda t: t.replace("1 2 3 0", "1 2 Infinity 0"), 19, "finite values, found 'Infinity'"),
 ]
 
 
@@ -150,6 +161,29 @@ def test_malformed_files_name_the_line_and_what_was_expected(case, mutate, line,
     message = str(info.value)
     assert message.startswith(f"demo.bvh:{line}: "), message
     assert words in message, message
+
+
+def deep_chain(depth: int) -> str:
+    """A chain of ``depth`` nested joints of one Zrotation each, under a root, one frame of zeros."""
+    lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0", "CHANNELS 1 Zrotation"]
+    for k in range(1, depth):
+        lines += [f"JOINT j{k}", "{", "OFFSET 0 1 0", "CHANNELS 1 Zrotation"]
+    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * depth
+    lines += ["MOTION", "Frames: 1", "Frame Time: 0.01", " ".join(["0"] * depth)]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_deep_hierarchy_parses_without_recursion_up_to_the_limit():
+    from bhr_imitation.bvh import MAX_DEPTH
+
+    motion = parse_bvh(deep_chain(MAX_DEPTH))
+    assert len(motion.joints) == MAX_DEPTH + 1
+    assert [j.parent for j in motion.joints[:4]] == [-1, 0, 1, 2]
+    # Straight up the y axis, one unit per joint: the End Site sits at MAX_DEPTH.
+    np.testing.assert_allclose(motion.world_positions()[0, -1], [0.0, MAX_DEPTH, 0.0])
+    # A thousand deep (what once overflowed the parser's recursion) is one line naming where.
+    with pytest.raises(BvhError, match=rf"^<string>:\d+: joints nested deeper than {MAX_DEPTH}"):
+        parse_bvh(deep_chain(1000))
 
 
 def test_read_bvh_units_and_errors(tmp_path):
