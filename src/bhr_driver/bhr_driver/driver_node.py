@@ -2,7 +2,9 @@
 
 ``joint_commands`` in, ``joint_states`` and ``diagnostics`` out, one bus cycle per timer tick. The bus work is
 :class:`~bhr_driver.sync_loop.ServoChain` (ROS-free); this module converts messages and parameters at the
-edges and, with ``port:=sim``, runs the simulated chain in this process. See docs/design.md, "Robot I/O".
+edges and, with ``port:=sim``, runs the simulated chain in this process. ``rate_hz``, the failure and recovery
+knobs and ``diagnostics_period_s`` are live (``ros2 param set`` changes the running bus cycle); the port, baud,
+files and simulation settings are read-only. See docs/design.md, "Robot I/O" and "Live parameters".
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from sensor_msgs.msg import JointState
 
 from bhr_driver import sim
 from bhr_driver.bus import BusError, ServoBus
-from bhr_driver.node_utils import DiagnosticsPublisher, declare_parameters, run_node
+from bhr_driver.node_utils import DiagnosticsPublisher, LiveParameters, declare_parameters, run_node
 from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import SimChain, SimClock, load_sim_config
@@ -37,7 +39,7 @@ class DriverParams:
         "simulated AX-12A chain",
     )
     baud: int = param(1_000_000, "Bus baud rate", value_range=(9600, 3_000_000))
-    rate_hz: float = param(50.0, "Bus cycles (and joint_states) per second", value_range=(1.0, 1000.0))
+    rate_hz: float = param(50.0, "Bus cycles (and joint_states) per second", value_range=(1.0, 1000.0), live=True)
     robot_description: str = param(
         "", "Robot description YAML (ids, joint names, offsets, directions, limits); '' = config/robot.yaml"
     )
@@ -47,19 +49,24 @@ class DriverParams:
         value_range=(0.0, 0.1),
     )
     reply_margin_s: float = param(0.002, "Extra slack on every reply deadline", value_range=(0.0, 0.1))
-    offline_after: int = param(10, "Consecutive failed reads that put a servo offline", value_range=(1, 1000))
-    reping_period_s: float = param(1.0, "How often an offline servo is pinged", value_range=(0.05, 60.0))
+    offline_after: int = param(
+        10, "Consecutive failed reads that put a servo offline", value_range=(1, 1000), live=True
+    )
+    reping_period_s: float = param(1.0, "How often an offline servo is pinged", value_range=(0.05, 60.0), live=True)
     overload_recovery_s: float = param(
-        0.5, "Pause after an overload alarm before the torque limit is restored", value_range=(0.0, 10.0)
+        0.5, "Pause after an overload alarm before the torque limit is restored", value_range=(0.0, 10.0), live=True
     )
     default_velocity: float = param(
-        0.0, "Joint speed (rad/s) for commands without velocity; 0 = the servo's maximum", value_range=(0.0, 12.0)
+        0.0,
+        "Joint speed (rad/s) for commands without velocity; 0 = the servo's maximum",
+        value_range=(0.0, 12.0),
+        live=True,
     )
     startup_ping_attempts: int = param(3, "Pings per servo at start before it counts as missing", value_range=(1, 100))
     sim_config: str = param("", SIM_ONLY + "simulated chain YAML (wiring, mounting, stops); '' = config/sim_robot.yaml")
     real_time_factor: float = param(1.0, SIM_ONLY + "simulated seconds per wall second", value_range=(0.01, 100.0))
     publish_clock: bool = param(False, SIM_ONLY + "publish the simulation's time on /clock")
-    diagnostics_period_s: float = param(1.0, "Period of the diagnostics message", value_range=(0.1, 60.0))
+    diagnostics_period_s: float = param(1.0, "Period of the diagnostics message", value_range=(0.1, 60.0), live=True)
 
     def chain_settings(self) -> ChainSettings:
         """The failure and recovery knobs of :class:`ServoChain`."""
@@ -106,8 +113,15 @@ class DynamixelDriver(Node):
 
         self._states_pub = self.create_publisher(JointState, "joint_states", 10)
         self.create_subscription(JointState, "joint_commands", self._on_command, 10)
-        self.create_timer(1.0 / params.rate_hz, self._on_cycle)
+        self._cycle_timer = self.create_timer(1.0 / params.rate_hz, self._on_cycle)
         self.diagnostics = DiagnosticsPublisher(self, params.diagnostics_period_s, self.chain.health)
+        self.params = LiveParameters(self, params, self._apply_params)
+
+    def _apply_params(self, new: DriverParams, _other: dict) -> None:
+        """A ``ros2 param set`` of a live parameter: the cycle rate, the chain's knobs, the diagnostics period."""
+        self._cycle_timer.timer_period_ns = round(1e9 / new.rate_hz)
+        self.diagnostics.timer.timer_period_ns = round(1e9 / new.diagnostics_period_s)
+        self.chain.settings = new.chain_settings()
 
     def _start_simulation(self, params: DriverParams) -> str:
         """Build the simulated chain in this process and return its ``bhrsim://`` URL."""
@@ -166,7 +180,7 @@ def main(args: list[str] | None = None) -> None:
     # Single-threaded on purpose: rclpy's MultiThreadedExecutor busy-spins on ROS-time timers under
     # use_sim_time (docs/design.md, "Executor"). A bus cycle takes a few ms, so commands, parameters and
     # diagnostics still get most of every period.
-    run_node(DynamixelDriver, args=args, cleanup=lambda node: node.shutdown_hardware())
+    run_node(DynamixelDriver, args=args, cleanup=lambda node: node.shutdown_hardware(), params=DriverParams)
 
 
 if __name__ == "__main__":

@@ -1,12 +1,17 @@
 """Shared ROS edges for every BHR node: parameters from a dataclass, QoS, timers, diagnostics, run/shutdown.
 
-Every executable's ``main`` goes through :func:`run_node`, so all of them shut down the same way on
-SIGINT and SIGTERM (no traceback, node destroyed before ``rclpy.try_shutdown``) and turn a bad start-up
-(a parameter out of range, a port that cannot be opened) into one clear line on stderr and exit code 1.
+Every executable's ``main`` goes through :func:`run_node`, so all of them answer ``--help`` the same way
+(usage and every parameter, live or read-only, without starting anything), refuse unknown plain arguments
+(exit 2), shut down the same way on SIGINT and SIGTERM (no traceback, node destroyed before
+``rclpy.try_shutdown``) and turn a bad start-up (a parameter out of range, a port that cannot be opened)
+into one clear line on stderr and exit code 1. :func:`declare_parameters` declares a node's parameter
+dataclass; :class:`LiveParameters` applies a ``ros2 param set`` of its live fields, checked as at start-up,
+or refuses it with the reason (read-only fields are refused by ROS itself).
 """
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import faulthandler
 import signal
@@ -15,11 +20,11 @@ import time
 import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
@@ -32,17 +37,19 @@ from rclpy.timer import Timer
 from std_msgs.msg import String
 
 from bhr_driver.diagnostics import LEVELS, Status
-from bhr_driver.params import ParamSpec, StartupError, check_value, param_specs
+from bhr_driver.params import ParameterRefusedError, ParamSpec, StartupError, check_value, param_specs, updated, usage
 
 __all__ = [
     "IMAGE_QOS",
     "PROGRESS_QOS",
     "DiagnosticsPublisher",
+    "LiveParameters",
     "ProgressReporter",
     "StartupError",
     "declare_parameters",
     "descriptor",
     "finish",
+    "handle_command_line",
     "run_node",
     "steady_timer",
 ]
@@ -256,12 +263,97 @@ def declare_parameters(node: Node, spec: type[T], **overrides: Any) -> T:
     return spec(**values)
 
 
+#: Parameters rclpy declares on every node and applies itself.
+ROS_OWN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def _plain(value: Any) -> Any:
+    """A parameter value as Python lists (rclpy gives numeric arrays as ``array.array``)."""
+    return list(value) if isinstance(value, array.array | tuple) else value
+
+
+class LiveParameters(Generic[T]):
+    """A node's parameters as they are now; a ``ros2 param set`` of a live field is checked, applied or refused.
+
+    Create it at the end of the node's ``__init__``, after every parameter is declared (rclpy calls a set
+    callback for declarations too). On a set request the changed fields are checked with
+    :func:`bhr_driver.params.updated` (type, range, choices, the dataclass's own checks) and the new
+    dataclass instance is handed to ``apply(new, other)``; ``other`` holds the changed parameters the node
+    declared outside the dataclass (``<colour>.hsv_ranges``, say). ``apply`` raises ``ValueError`` (or
+    :class:`StartupError`) to refuse; the reason goes back to the caller and the node keeps its old values.
+    Without ``apply`` the new values are only kept in :attr:`values` (a node that reads them per request).
+    Read-only fields never get here: ROS refuses them ("Trying to set a read-only parameter").
+    """
+
+    def __init__(self, node: Node, values: T, apply: Callable[[T, dict[str, Any]], None] | None = None) -> None:
+        self.values = values
+        self._node = node
+        self._apply = apply
+        self._fields = {f.name for f in dataclasses.fields(values)}
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: _plain(p.value) for p in parameters if p.name in self._fields}
+        other = {
+            p.name: _plain(p.value)
+            for p in parameters
+            if p.name not in self._fields and p.name not in ROS_OWN_PARAMETERS
+        }
+        if not changes and not other:
+            return SetParametersResult(successful=True)
+        try:
+            new = updated(self.values, changes)
+            if self._apply is not None:
+                self._apply(new, other)
+            elif other:
+                raise ParameterRefusedError(f"parameter {', '.join(other)}: not applied by this node")
+        except (ParameterRefusedError, StartupError, ValueError) as exc:
+            self._node.get_logger().warning(f"parameter change refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.values = new
+        said = ", ".join(f"{name}={value!r}" for name, value in {**changes, **other}.items())
+        self._node.get_logger().info(f"parameters applied: {said}")
+        return SetParametersResult(successful=True)
+
+
+def _description_of(factory: Callable[[], Node]) -> str:
+    """The first line of the factory's module docstring, without reST markup: what the node does."""
+    doc = sys.modules[factory.__module__].__doc__ or factory.__doc__ or ""
+    return doc.strip().splitlines()[0].replace("``", "") if doc.strip() else ""
+
+
+def handle_command_line(
+    prog: str, argv: Sequence[str], description: str, params: type | None = None, notes: Sequence[str] = ()
+) -> None:
+    """``--help``/``-h`` before ``--ros-args``: print the usage and exit 0; any other plain argument: exit 2.
+
+    What follows ``--ros-args`` is ROS's (its own ``--help`` included). Nothing is started before this
+    returns, so ``--help`` opens no port, creates no file and joins no ROS graph.
+    """
+    plain = list(argv[: argv.index("--ros-args")] if "--ros-args" in argv else argv)
+    if "-h" in plain or "--help" in plain:
+        specs = param_specs(params) if params is not None else []
+        sys.stdout.write(usage(prog, description, specs, notes))
+        sys.stdout.flush()
+        sys.exit(0)
+    if plain:
+        print(
+            f"{prog}: unrecognized arguments: {' '.join(plain)} (parameters go after --ros-args: "
+            f"{prog} --ros-args -p name:=value; see {prog} --help)",
+            file=sys.stderr,
+            flush=True,
+        )
+        sys.exit(2)
+
+
 def run_node(
     factory: Callable[[], Node],
     *,
     args: list[str] | None = None,
     threads: int = 1,
     cleanup: Callable[[Node], None] | None = None,
+    params: type | None = None,
+    notes: Sequence[str] = (),
 ) -> None:
     """Create the node from ``factory`` and spin it until SIGINT/SIGTERM (or its context is shut down).
 
@@ -270,14 +362,21 @@ def run_node(
     factory : callable
         Builds the node (after ``rclpy.init``); may raise :class:`StartupError`.
     args : list of str, optional
-        Command-line arguments for ``rclpy.init``.
+        Command-line arguments without the program name (default ``sys.argv[1:]``): ``--help`` or
+        nothing before ``--ros-args``, then ROS's own (passed to ``rclpy.init``).
     threads : int
         1 for a single-threaded executor; more for a MultiThreadedExecutor, so that a node whose
         callbacks do I/O keeps answering parameters and services.
     cleanup : callable, optional
         Releases hardware before the node is destroyed (e.g. torque off, port closed).
+    params : dataclass type, optional
+        The node's parameter dataclass, listed by ``--help``.
+    notes : sequence of str
+        Extra ``--help`` lines (parameters outside the dataclass, other forms of use).
     """
     prog = Path(sys.argv[0]).name
+    argv = sys.argv[1:] if args is None else list(args)
+    handle_command_line(prog, argv, _description_of(factory), params, notes)
     # A native crash (a segfault in a C extension) prints every thread's stack instead of a bare exit code.
     faulthandler.enable()
     # SIGINT and SIGTERM are handled here, in the main thread, between callbacks: the first one ends the spin
@@ -295,7 +394,7 @@ def run_node(
 
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=[sys.argv[0], *argv], signal_handler_options=SignalHandlerOptions.NO)
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     node = None
     failed = False

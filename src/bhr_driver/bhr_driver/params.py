@@ -1,16 +1,19 @@
-"""Node parameters declared from one dataclass: name, type, default, description, range, choices, read-only.
+"""Node parameters declared from one dataclass: name, type, default, description, range, choices, live or read-only.
 
 A node's parameters are the fields of a frozen dataclass whose defaults are built with :func:`param`, so
 the type, default, description and accepted values of every parameter are written once and the node's
-``__init__`` holds only glue. This module is ROS-free (the dataclass can be read, documented and tested
-without rclpy); :func:`bhr_driver.node_utils.declare_parameters` turns it into declared ROS parameters.
+``__init__`` holds only glue. A parameter is read-only (fixed at start-up) unless its field says
+``live=True``: then the node applies a ``ros2 param set`` at once. :func:`updated` checks such a set
+request with the same rules as at start-up and returns the node's new dataclass instance;
+:func:`usage` is the ``--help`` text. This module is ROS-free (the dataclass can be read, documented and
+tested without rclpy); :mod:`bhr_driver.node_utils` turns it into declared ROS parameters.
 
 Example::
 
     @dataclass(frozen=True)
     class EgomotionParams:
-        estimator: str = param("ransac", "Global motion fit", choices=ESTIMATORS)
-        max_corners: int = param(200, "Most features tracked at once", value_range=(4, 10000))
+        estimator: str = param("ransac", "Global motion fit", choices=ESTIMATORS, live=True)
+        max_corners: int = param(200, "Most features tracked at once", value_range=(4, 10000), live=True)
 """
 
 from __future__ import annotations
@@ -21,7 +24,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ARRAY_TYPES", "ParamInfo", "ParamSpec", "StartupError", "check_value", "param", "param_specs"]
+__all__ = [
+    "ARRAY_TYPES",
+    "ParamInfo",
+    "ParamSpec",
+    "ParameterRefusedError",
+    "StartupError",
+    "check_value",
+    "param",
+    "param_specs",
+    "type_name",
+    "updated",
+    "usage",
+]
 
 #: Element types an array parameter may name when its default is empty (ROS cannot infer it from []).
 ARRAY_TYPES = ("integer", "double", "string", "bool")
@@ -39,14 +54,19 @@ class StartupError(RuntimeError):
 
 @dataclass(frozen=True)
 class ParamInfo:
-    """What a parameter accepts, beyond its type and default."""
+    """What a parameter accepts, beyond its type and default, and whether a change applies while running."""
 
     description: str
     value_range: tuple[float, float] | None = None
     choices: tuple[Any, ...] | None = None
-    read_only: bool = False
+    live: bool = False
     dynamic_typing: bool = False
     array_type: str | None = None
+
+    @property
+    def read_only(self) -> bool:
+        """Fixed at start-up: ``ros2 param set`` is refused."""
+        return not self.live
 
 
 @dataclass(frozen=True)
@@ -64,7 +84,7 @@ def param(
     *,
     value_range: tuple[float, float] | None = None,
     choices: Sequence[Any] | None = None,
-    read_only: bool = False,
+    live: bool = False,
     dynamic_typing: bool = False,
     array_type: str | None = None,
 ) -> Any:
@@ -80,8 +100,10 @@ def param(
         Inclusive numeric range, checked by ROS at declaration and on every set.
     choices : sequence, optional
         The accepted values (a string parameter naming a strategy); anything else is refused with the list.
-    read_only : bool
-        Refuse ``ros2 param set`` after start-up.
+    live : bool
+        The node applies a ``ros2 param set`` at once. Otherwise (the default) the parameter is read-only:
+        fixed at start-up, a set is refused. Ports, files, output paths, ids, seeds and a run's design are
+        read-only; what a running node can honestly change (a rate, a gate, a threshold) is live.
     dynamic_typing : bool
         The value may change type (a number or a unit name, say).
     array_type : {'integer', 'double', 'string', 'bool'}, optional
@@ -97,7 +119,7 @@ def param(
         description=description,
         value_range=None if value_range is None else (value_range[0], value_range[1]),
         choices=None if choices is None else tuple(choices),
-        read_only=read_only,
+        live=live,
         dynamic_typing=dynamic_typing,
         array_type=array_type,
     )
@@ -129,3 +151,121 @@ def check_value(spec: ParamSpec, value: Any) -> str | None:
     if isinstance(value, float) and not math.isfinite(value) and info.value_range is not None:
         return f"{value!r} is not a finite number in [{info.value_range[0]}, {info.value_range[1]}]"
     return None
+
+
+class ParameterRefusedError(ValueError):
+    """A set request a node refuses; the message names the parameter and why (read-only, range, choices, type)."""
+
+
+_TYPE_NAMES = {bool: "bool", int: "integer", float: "double", str: "string"}
+
+
+def type_name(spec: ParamSpec) -> str:
+    """The parameter's ROS type as ``ros2 param describe`` words it: ``double``, ``string array``, ..."""
+    default = spec.default
+    if spec.info.dynamic_typing:
+        return "any"
+    if isinstance(default, list):
+        element = spec.info.array_type or _TYPE_NAMES[type(default[0])]
+        return f"{element} array"
+    return _TYPE_NAMES[type(default)]
+
+
+def _element_type(spec: ParamSpec) -> type:
+    if spec.info.array_type is not None:
+        return {"integer": int, "double": float, "string": str, "bool": bool}[spec.info.array_type]
+    return type(spec.default[0])
+
+
+def _typed(spec: ParamSpec, value: Any) -> Any:
+    """``value`` as the parameter's type (an int for a double becomes a float), or ParameterRefusedError."""
+    if spec.info.dynamic_typing:
+        return value
+
+    def one(expected: type, item: Any) -> Any:
+        if expected is float and isinstance(item, int) and not isinstance(item, bool):
+            return float(item)
+        if type(item) is not expected:
+            raise ParameterRefusedError(f"parameter {spec.name}: expected {type_name(spec)}, got {item!r}")
+        return item
+
+    if isinstance(spec.default, list):
+        if not isinstance(value, list | tuple):
+            raise ParameterRefusedError(f"parameter {spec.name}: expected {type_name(spec)}, got {value!r}")
+        element = _element_type(spec)
+        return [one(element, item) for item in value]
+    return one(type(spec.default), value)
+
+
+def _check_range(spec: ParamSpec, value: Any) -> None:
+    bounds = spec.info.value_range
+    if bounds is None:
+        return
+    for item in value if isinstance(value, list) else [value]:
+        if isinstance(item, int | float) and not isinstance(item, bool) and not bounds[0] <= item <= bounds[1]:
+            raise ParameterRefusedError(f"parameter {spec.name}: {item!r} is outside [{bounds[0]}, {bounds[1]}]")
+
+
+def updated(current: Any, changes: dict[str, Any]) -> Any:
+    """The dataclass ``current`` with ``changes`` applied, checked as at start-up.
+
+    Each change must name a live field and carry a value of its type, inside its range and choices
+    (:func:`check_value`); the new instance's own checks (``__post_init__``) run too. Raises
+    :class:`ParameterRefusedError` naming the parameter and the reason, so a node can answer a set request with it.
+    """
+    specs = {spec.name: spec for spec in param_specs(type(current))}
+    values = {}
+    for name, value in changes.items():
+        spec = specs.get(name)
+        if spec is None:
+            raise ParameterRefusedError(f"parameter {name}: not a parameter of this node")
+        if spec.info.read_only:
+            raise ParameterRefusedError(f"parameter {name} is read-only: it is fixed at start-up (restart the node)")
+        value = _typed(spec, value)
+        _check_range(spec, value)
+        reason = check_value(spec, value)
+        if reason is not None:
+            raise ParameterRefusedError(f"parameter {name}: {reason}")
+        values[name] = value
+    try:
+        return dataclasses.replace(current, **values)
+    except (StartupError, ValueError, TypeError) as exc:
+        raise ParameterRefusedError(str(exc)) from exc
+
+
+def _literal(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f"'{value}'"
+    if isinstance(value, list):
+        return "[" + ", ".join(_literal(v) for v in value) + "]"
+    return repr(value)
+
+
+def usage(prog: str, description: str, specs: Sequence[ParamSpec], notes: Sequence[str] = ()) -> str:
+    """The ``--help`` text of a node executable: usage line, what the node does, every parameter.
+
+    Each parameter shows its type, default, ``(live)`` or ``(read-only)``, its accepted values and its
+    description; ``notes`` are extra lines at the end (parameters outside the dataclass, other forms of use).
+    """
+    lines = [
+        f"usage: {prog} [--ros-args -p name:=value ...]",
+        "",
+        description,
+        "",
+        f"parameters (defaults in config/{prog}.yaml; live: `ros2 param set` applies at once; "
+        "read-only: fixed at start-up):",
+    ]
+    for spec in specs:
+        info = spec.info
+        accepted = ""
+        if info.choices is not None:
+            accepted = f", one of: {', '.join(str(c) for c in info.choices)}"
+        elif info.value_range is not None:
+            accepted = f", range [{info.value_range[0]}, {info.value_range[1]}]"
+        state = "live" if info.live else "read-only"
+        lines.append(f"  {spec.name} ({type_name(spec)}, default {_literal(spec.default)}{accepted}) ({state})")
+        lines.append(f"      {info.description}")
+    lines.extend(notes)
+    return "\n".join(lines) + "\n"

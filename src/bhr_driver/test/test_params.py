@@ -32,7 +32,7 @@ class Spec:
     mode: str = param("fast", "How to run", choices=("fast", "slow"))
     rate_hz: float = param(50.0, "Cycle rate (Hz)", value_range=(1.0, 1000.0))
     count: int = param(3, "How many", value_range=(0, 10))
-    port: str = param("sim", "Where", read_only=True)
+    port: str = param("sim", "Where")  # read-only: the default
     ids: list = param([], "Servo ids; [] = none", array_type="integer")
     names: list = param(["a", "b"], "Joint names")
 

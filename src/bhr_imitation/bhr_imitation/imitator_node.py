@@ -191,7 +191,7 @@ class Imitator(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the imitation (exit 0 when the results are written), or stop on SIGINT/SIGTERM."""
-    run_node(Imitator, args=args)
+    run_node(Imitator, args=args, params=ImitatorParams)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ without one (``learner --ros-args ...``) it runs the node ``learner``:
 
 - ``~/train`` (std_srvs/Trigger) starts a job (:class:`bhr_learning.learner.TrainingJob`, a worker thread) on
   parameter ``bag`` for stage ``stage`` (1 or 2) into ``out`` and answers at once: success = started (false,
-  with the reason, when a job runs or the bag is missing). Parameters are read at each call.
+  with the reason, when a job runs or the bag is missing). Every parameter is live: a ``ros2 param set`` is
+  checked at once (range, choices) and the next ``~/train`` uses it; a running job keeps the values it started with.
 - ``~/status`` (std_srvs/Trigger): success = the last job succeeded; the message starts with ``idle``,
   ``running``, ``succeeded`` or ``failed``, then the latest progress line, the result or the error.
 - ``~/progress`` (std_msgs/String, latched): the job's milestones, each also logged.
@@ -15,7 +16,6 @@ See docs/design.md, "Nodes".
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 from dataclasses import dataclass
@@ -24,7 +24,7 @@ from pathlib import Path
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from bhr_driver.node_utils import ProgressReporter, declare_parameters, run_node
+from bhr_driver.node_utils import LiveParameters, ProgressReporter, declare_parameters, run_node
 from bhr_driver.params import param
 from bhr_learning.datasets import ALIGNMENT_RULES, TIME_SOURCES
 from bhr_learning.learner import LearnerError, TrainingJob, TrainingOptions
@@ -36,24 +36,27 @@ from bhr_learning.stage1 import AUTO_READOUTS
 class LearnerParams:
     """The learner node's parameters (config/learner.yaml)."""
 
-    bag: str = param("", "Bag to train from (directory or .mcap)")
-    stage: int = param(1, "Stage to train: 1 (body schema) or 2 (limits, PONNET)", value_range=(1, 2))
-    out: str = param("", "Output folder; '' = $BHR_RUN_DIR/stage<N>")
-    seed: int = param(0, "Seed of every stochastic step", value_range=(0, 2**31 - 1))
+    bag: str = param("", "Bag to train from (directory or .mcap)", live=True)
+    stage: int = param(1, "Stage to train: 1 (body schema) or 2 (limits, PONNET)", value_range=(1, 2), live=True)
+    out: str = param("", "Output folder; '' = $BHR_RUN_DIR/stage<N>", live=True)
+    seed: int = param(0, "Seed of every stochastic step", value_range=(0, 2**31 - 1), live=True)
     readout: str = param(
         "auto",
         "Stage 1 readout: auto (the one the evidence supports), curvature, effects, study",
         choices=AUTO_READOUTS,
+        live=True,
     )
-    period_s: float = param(0.125, "Stage 1 babbling period T (s)", value_range=(0.001, 10.0))
+    period_s: float = param(0.125, "Stage 1 babbling period T (s)", value_range=(0.001, 10.0), live=True)
     steps_per_trial: int = param(
-        0, "Stage 1: at most this many steps per trial; 0 = until the trial ends", value_range=(0, 100000)
+        0, "Stage 1: at most this many steps per trial; 0 = until the trial ends", value_range=(0, 100000), live=True
     )
-    alignment: str = param("nearest", f"Stage 1 alignment rule: {', '.join(ALIGNMENT_RULES)}", choices=ALIGNMENT_RULES)
-    tolerance_s: float = param(0.05, "Stage 1 alignment tolerance (s)", value_range=(0.0, 10.0))
-    time_source: str = param("header", f"Stage 1 row times: {', '.join(TIME_SOURCES)}", choices=TIME_SOURCES)
-    epochs: int = param(1000, "Stage 2 PONNET epochs", value_range=(1, 1_000_000))
-    hidden: int = param(100, "Stage 2 PONNET hidden neurons", value_range=(1, 100000))
+    alignment: str = param(
+        "nearest", f"Stage 1 alignment rule: {', '.join(ALIGNMENT_RULES)}", choices=ALIGNMENT_RULES, live=True
+    )
+    tolerance_s: float = param(0.05, "Stage 1 alignment tolerance (s)", value_range=(0.0, 10.0), live=True)
+    time_source: str = param("header", f"Stage 1 row times: {', '.join(TIME_SOURCES)}", choices=TIME_SOURCES, live=True)
+    epochs: int = param(1000, "Stage 2 PONNET epochs", value_range=(1, 1_000_000), live=True)
+    hidden: int = param(100, "Stage 2 PONNET hidden neurons", value_range=(1, 100000), live=True)
 
     def job(self, namespace: str) -> tuple[int, str, Path, TrainingOptions]:
         """``(stage, bag, out, options)`` of the job these parameters ask for (LearnerError if out is unknown)."""
@@ -83,16 +86,11 @@ class Learner(Node):
 
     def __init__(self) -> None:
         super().__init__("learner")
-        declare_parameters(self, LearnerParams)
+        self.params = LiveParameters(self, declare_parameters(self, LearnerParams))
         self._job = TrainingJob(ProgressReporter(self), self._on_end)
         self.create_service(Trigger, "~/train", self._on_train)
         self.create_service(Trigger, "~/status", self._on_status)
         self.get_logger().info("learner ready: call ~/train to start a job, ~/status to follow it")
-
-    def _params(self) -> LearnerParams:
-        """The parameters as they are now (a job uses the values of the moment ``~/train`` is called)."""
-        names = [f.name for f in dataclasses.fields(LearnerParams)]
-        return LearnerParams(**{name: self.get_parameter(name).value for name in names})
 
     def _on_train(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = False
@@ -100,7 +98,7 @@ class Learner(Node):
             response.message = f"a job is already running: {self._job.status()[1]}"
             return response
         try:
-            response.message = self._job.start(*self._params().job(self.get_namespace()))
+            response.message = self._job.start(*self.params.values.job(self.get_namespace()))
             response.success = True
         except LearnerError as exc:
             response.message = f"not started: parameter bag/out: {exc}"
@@ -118,12 +116,15 @@ class Learner(Node):
         return response
 
 
+CLI_NOTES = ("", "or, without ROS: learner stage1|stage2 --bag BAG --out DIR ... (learner stage1 --help)")
+
+
 def main(args: list[str] | None = None) -> None:
     """``learner stage1|stage2 ...`` (CLI), or the ``learner`` node when no subcommand comes first."""
     argv = sys.argv[1:] if args is None else list(args)
-    if argv and argv[0] != "--ros-args":
+    if argv and argv[0] not in ("--ros-args", "-h", "--help"):
         sys.exit(cli(argv))
-    run_node(Learner, args=args)
+    run_node(Learner, args=args, params=LearnerParams, notes=CLI_NOTES)
 
 
 if __name__ == "__main__":

@@ -145,7 +145,7 @@ def main(args: list[str] | None = None) -> None:
     """Run the camera until SIGINT/SIGTERM (or the end of a video file without ``loop``)."""
     # Single-threaded: MultiThreadedExecutor busy-spins on ROS-time timers under use_sim_time (docs/design.md);
     # a device is read in its own thread instead.
-    run_node(CameraNode, args=args, cleanup=lambda node: node.release())
+    run_node(CameraNode, args=args, cleanup=lambda node: node.release(), params=CameraParams)
 
 
 if __name__ == "__main__":

@@ -227,6 +227,17 @@ class EgomotionTracker:
         self._fixation = np.zeros(2)
         self._rotation = 0.0
 
+    def reconfigure(self, estimator: str, **settings: float) -> None:
+        """Change the estimator and settings (the ``__init__`` keywords) while tracking carries on.
+
+        Checked as in ``__init__`` (ValueError, and nothing changes); the fixation, rotation, reference frame,
+        tracked features and counters stay, so a consumer of the fixation sees no jump, only the next fits
+        made with the new settings.
+        """
+        fresh = EgomotionTracker(estimator, **settings)
+        for name in ("estimator", *settings):
+            setattr(self, name, getattr(fresh, name))
+
     @property
     def fixation(self) -> tuple[float, float]:
         """The fixation point in pixels relative to the image centre (x right, y down)."""

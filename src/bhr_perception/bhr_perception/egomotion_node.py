@@ -12,6 +12,9 @@ with the image's own header (same stamp, so consumers pair them with the joint s
 A skipped frame (no texture, too few inliers, a degenerate fit) still publishes, with the fixation and
 rotation where they were; skips are counted, logged at most every ``skip_log_period_s`` and reported on
 ``diagnostics``. ``~/reset`` (std_srvs/Trigger) re-centres the fixation at (0, 0) and the rotation at 0.
+The parameters are live but ``skip_log_period_s``: ``ros2 param set`` changes the estimator and tracker settings
+for the next frame (checked as at start-up; the fixation, rotation and features carry on) and the diagnostics
+period.
 The science is in :mod:`bhr_perception.egomotion`; this module converts messages and parameters at the edges.
 """
 
@@ -27,7 +30,14 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
 from bhr_driver.diagnostics import Status
-from bhr_driver.node_utils import IMAGE_QOS, DiagnosticsPublisher, StartupError, declare_parameters, run_node
+from bhr_driver.node_utils import (
+    IMAGE_QOS,
+    DiagnosticsPublisher,
+    LiveParameters,
+    StartupError,
+    declare_parameters,
+    run_node,
+)
 from bhr_driver.params import param
 from bhr_perception.egomotion import ESTIMATORS, EgomotionTracker
 from bhr_perception.image_conv import ImageConversionError, image_to_gray
@@ -42,35 +52,47 @@ class EgomotionParams:
         "Global motion fit: ransac (robust affine, default), lmeds, lstsq (the study's pseudo-inverse "
         "affine, no outlier rejection) or homography (pure head rotation)",
         choices=ESTIMATORS,
+        live=True,
     )
-    max_corners: int = param(200, "Most features tracked at once", value_range=(4, 10000))
-    quality_level: float = param(0.01, "Shi-Tomasi quality relative to the best corner", value_range=(1e-6, 1.0))
-    min_distance: float = param(8.0, "Minimum feature spacing (px)", value_range=(0.0, 1000.0))
-    block_size: int = param(7, "Shi-Tomasi neighbourhood (px)", value_range=(3, 99))
-    win_size: int = param(21, "Lucas-Kanade window side per pyramid level (px)", value_range=(5, 201))
-    max_level: int = param(3, "Lucas-Kanade pyramid levels above the full image", value_range=(0, 8))
+    max_corners: int = param(200, "Most features tracked at once", value_range=(4, 10000), live=True)
+    quality_level: float = param(
+        0.01, "Shi-Tomasi quality relative to the best corner", value_range=(1e-6, 1.0), live=True
+    )
+    min_distance: float = param(8.0, "Minimum feature spacing (px)", value_range=(0.0, 1000.0), live=True)
+    block_size: int = param(7, "Shi-Tomasi neighbourhood (px)", value_range=(3, 99), live=True)
+    win_size: int = param(21, "Lucas-Kanade window side per pyramid level (px)", value_range=(5, 201), live=True)
+    max_level: int = param(3, "Lucas-Kanade pyramid levels above the full image", value_range=(0, 8), live=True)
     fb_threshold_px: float = param(
-        1.0, "Largest forward-backward round-trip error of a track (px)", value_range=(0.0, 100.0)
+        1.0, "Largest forward-backward round-trip error of a track (px)", value_range=(0.0, 100.0), live=True
     )
-    min_features: int = param(100, "Re-detect features when fewer survive (<= max_corners)", value_range=(0, 10000))
+    min_features: int = param(
+        100, "Re-detect features when fewer survive (<= max_corners)", value_range=(0, 10000), live=True
+    )
     min_inliers: int = param(
-        20, "A frame whose fit has fewer inliers is skipped (<= max_corners)", value_range=(4, 10000)
+        20, "A frame whose fit has fewer inliers is skipped (<= max_corners)", value_range=(4, 10000), live=True
     )
     ransac_threshold_px: float = param(
-        3.0, "RANSAC reprojection threshold (ransac, homography; px)", value_range=(0.001, 100.0)
+        3.0, "RANSAC reprojection threshold (ransac, homography; px)", value_range=(0.001, 100.0), live=True
     )
     refine_threshold_px: float = param(
         0.5,
         "ransac/homography: refit the tracks within this distance of the model (px); 0 = off",
         value_range=(0.0, 100.0),
+        live=True,
     )
     max_consecutive_skips: int = param(
-        5, "Skipped frames in a row before tracking restarts from the current frame", value_range=(0, 1_000_000)
+        5,
+        "Skipped frames in a row before tracking restarts from the current frame",
+        value_range=(0, 1_000_000),
+        live=True,
     )
-    grid_cols: int = param(4, "Feature detection grid: columns", value_range=(1, 64))
-    grid_rows: int = param(3, "Feature detection grid: rows", value_range=(1, 64))
+    grid_cols: int = param(4, "Feature detection grid: columns", value_range=(1, 64), live=True)
+    grid_rows: int = param(3, "Feature detection grid: rows", value_range=(1, 64), live=True)
+    # Read-only: rclpy refuses a log call site whose throttle period changes between calls.
     skip_log_period_s: float = param(5.0, "Skipped frames are logged at most this often (s)", value_range=(0.1, 3600.0))
-    diagnostics_period_s: float = param(1.0, "Period of the diagnostics message (s)", value_range=(0.1, 60.0))
+    diagnostics_period_s: float = param(
+        1.0, "Period of the diagnostics message (s)", value_range=(0.1, 60.0), live=True
+    )
 
     def tracker_settings(self) -> dict:
         """The keyword arguments of :class:`EgomotionTracker` (everything but the estimator and the node's own)."""
@@ -100,7 +122,13 @@ class EgomotionNode(Node):
         self._bad_images = 0
         self._busy_s = 0.0
         self._last_inliers = 0
+        self.params = LiveParameters(self, params, self._apply_params)
         self.get_logger().info(f"egomotion with the {estimator} estimator on camera/image_raw")
+
+    def _apply_params(self, new: EgomotionParams, _other: dict) -> None:
+        """A ``ros2 param set``: the tracker's estimator and settings, the diagnostics period."""
+        self.tracker.reconfigure(new.estimator, **new.tracker_settings())
+        self.diagnostics.timer.timer_period_ns = round(1e9 / new.diagnostics_period_s)
 
     def _on_image(self, msg: Image) -> None:
         start = time.perf_counter()
@@ -173,7 +201,7 @@ def main(args: list[str] | None = None) -> None:
     """Run the egomotion node until SIGINT/SIGTERM."""
     # Single-threaded (docs/design.md): one frame's work takes a few ms, so the reset service and
     # the parameter services still get most of every frame period.
-    run_node(EgomotionNode, args=args)
+    run_node(EgomotionNode, args=args, params=EgomotionParams)
 
 
 if __name__ == "__main__":

@@ -186,6 +186,20 @@ class MarkerTracker:
         self.lost_counts: dict[str, int] = dict.fromkeys(self.colors, 0)
         self.reset()
 
+    def reconfigure(self, colors: Mapping[str, ColorSpec], **settings: float) -> None:
+        """New HSV boxes (the same colour names) and gates (the ``__init__`` keywords), tracking carrying on.
+
+        Checked as in ``__init__`` (ValueError, and nothing changes); each marker's last position, the known
+        distractors and the counters stay, so the next frame is searched with the new settings.
+        """
+        if set(colors) != set(self.colors):
+            raise ValueError(f"the colour names are fixed at start-up ({', '.join(self.colors)})")
+        fresh = MarkerTracker(colors, **settings)
+        self.colors = fresh.colors
+        for name in settings:
+            attribute = {"open_px": "_open", "close_px": "_close"}.get(name, name)
+            setattr(self, attribute, getattr(fresh, attribute))
+
     def reset(self) -> None:
         """Forget every marker's previous position and the known distractors (search from scratch)."""
         self._last: dict[str, Detection | None] = dict.fromkeys(self.colors)

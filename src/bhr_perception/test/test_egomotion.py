@@ -315,3 +315,21 @@ def test_pure_rotation_default_under_a_pixel_and_homography_better():
     print(f"rotation drift (px): ransac {np.round(affine, 3)}, homography {np.round(homography, 3)}")
     assert np.median(affine) < 1.0
     assert np.median(homography) < np.median(affine) / 3
+
+
+def test_reconfigure_changes_the_fits_and_keeps_the_fixation_features_and_counters():
+    frames = shifted_crops(BASE, (3, -2), 11)
+    tracker = EgomotionTracker()
+    for frame in frames[:6]:
+        tracker.update(frame)
+    tracker.reconfigure("lmeds", min_inliers=10, max_corners=150, min_features=50)
+    assert (tracker.estimator, tracker.min_inliers, tracker.max_corners) == ("lmeds", 10, 150)
+    for frame in frames[6:]:
+        tracker.update(frame)
+    assert tracker.fixation == pytest.approx((30.0, -20.0), abs=0.05)
+    assert tracker.counters.applied == 10 and tracker.counters.redetections <= 1
+    with pytest.raises(ValueError, match="estimator"):
+        tracker.reconfigure("magic")
+    with pytest.raises(ValueError, match="min_inliers"):
+        tracker.reconfigure("ransac", min_inliers=500)
+    assert (tracker.estimator, tracker.min_inliers) == ("lmeds", 10)

@@ -121,3 +121,20 @@ def test_color_spec_round_trip_and_validation():
         MarkerTracker(min_area_px=0)
     with pytest.raises(ValueError, match="RGB"):
         MarkerTracker().update(np.zeros((H, W), np.uint8))
+
+
+def test_reconfigure_changes_the_boxes_and_gates_it_searches_with():
+    tracker = MarkerTracker()
+    assert tracker.update(disc(canvas(), 150.0, 100.0, 15.0))["red"] is not None
+    blue_only = ColorSpec.from_flat([100, 120, 70, 110, 255, 255])
+    tracker.reconfigure({"red": blue_only, "green": DEFAULT_COLORS["green"]})
+    assert tracker.update(disc(canvas(), 152.0, 100.0, 15.0))["red"] is None
+    tracker.reconfigure(DEFAULT_COLORS, min_area_px=2000)
+    assert tracker.update(disc(canvas(), 154.0, 100.0, 15.0))["red"] is None  # about 750 px: below the gate
+    tracker.reconfigure(DEFAULT_COLORS, min_area_px=60)
+    assert tracker.update(disc(canvas(), 156.0, 100.0, 15.0))["red"].x == pytest.approx(156.0, abs=0.2)
+    with pytest.raises(ValueError, match="min_area_px"):
+        tracker.reconfigure(DEFAULT_COLORS, min_area_px=7000)
+    with pytest.raises(ValueError, match="fixed at start-up"):
+        tracker.reconfigure({"red": DEFAULT_COLORS["red"]})
+    assert tracker.min_area_px == 60

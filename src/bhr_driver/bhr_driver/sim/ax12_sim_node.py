@@ -162,7 +162,7 @@ def _make_node() -> Ax12SimNode:
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of the ``ax12_sim`` executable."""
-    run_node(_make_node, args=args, cleanup=lambda node: node.close())
+    run_node(_make_node, args=args, cleanup=lambda node: node.close(), params=Ax12SimParams)
 
 
 if __name__ == "__main__":

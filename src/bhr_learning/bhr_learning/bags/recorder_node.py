@@ -155,7 +155,7 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(Recorder, args=args, cleanup=lambda node: node.finish())
+    run_node(Recorder, args=args, cleanup=lambda node: node.finish(), params=RecorderParams)
 
 
 if __name__ == "__main__":

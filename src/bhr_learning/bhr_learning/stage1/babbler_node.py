@@ -167,7 +167,7 @@ class Babbler(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the babbler until the session is over (or SIGINT/SIGTERM)."""
-    run_node(Babbler, args=args)
+    run_node(Babbler, args=args, params=BabblerParams)
 
 
 if __name__ == "__main__":

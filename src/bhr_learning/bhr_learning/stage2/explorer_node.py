@@ -183,7 +183,7 @@ class Explorer(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the explorer until its sequence ends (exit 0), or SIGINT/SIGTERM."""
-    run_node(Explorer, args=args)
+    run_node(Explorer, args=args, params=ExplorerParams)
 
 
 if __name__ == "__main__":
