@@ -87,6 +87,32 @@ def test_driver_rate_hz_is_live_and_its_port_is_read_only(ros_graph):
     ros_graph.check_alive()
 
 
+def test_sim_fault_rates_are_live_and_its_seed_is_read_only(ros_graph, tmp_path):
+    port_file = tmp_path / "ax12_sim.port"
+    sim = ros_graph.start("ax12_sim", {"port_file": str(port_file), "publish_clock": False})
+    sim.wait_for_output("serving", timeout=30)
+    ros_graph.start("dynamixel_driver", {"port": port_file.read_text().strip(), "rate_hz": 50.0})
+    probe = ros_graph.probe
+    states = probe.subscribe("joint_states", JointState)
+    states.wait(10, timeout=30)
+
+    result = set_parameter(probe, "ax12_sim", "drop_rate", 1.0)
+    assert result.successful, result.reason
+    time.sleep(1.0)
+    states.clear()
+    time.sleep(1.5)
+    assert not states.messages, "joint_states kept coming with every status packet dropped"
+    result = set_parameter(probe, "ax12_sim", "drop_rate", 0.0)
+    assert result.successful, result.reason
+    states.wait(10, timeout=30)  # the offline servos answer their next ping again
+
+    refused = set_parameter(probe, "ax12_sim", "drop_rate", 2.0)
+    assert not refused.successful and "drop_rate" in refused.reason
+    fixed = set_parameter(probe, "ax12_sim", "seed", 5)
+    assert not fixed.successful and "read-only" in fixed.reason
+    ros_graph.check_alive()
+
+
 def red_disc_frames(stop: threading.Event, publish) -> None:
     """A red disc (area about 1250 px) on grey, moving 2 px a frame, at about 10 frames/s."""
     frame = 0

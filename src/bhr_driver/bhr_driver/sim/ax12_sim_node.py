@@ -4,7 +4,9 @@ The driver talks to it exactly as to hardware (Protocol 1.0 bytes on a device pa
 URL). The node itself is thin: it builds a :class:`~bhr_driver.sim.chain.SimChain` from the sim
 configuration, serves it with :mod:`bhr_driver.sim.ports`, publishes ``/clock`` from the simulation's
 clock (for ``use_sim_time`` consumers; this node runs on wall time itself) and the ground-truth
-``sim/joint_states``, and offers ``~/vanish`` to pull the simulated cable.
+``sim/joint_states``, and offers ``~/vanish`` to pull the simulated cable. The fault rates, ``delay_s`` and
+``vanish_duration_s`` are live (``ros2 param set`` changes the faults of the next status packets); the transport,
+ports, files, configuration, clock and seed are read-only.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from bhr_driver.node_utils import StartupError, declare_parameters, run_node
+from bhr_driver.node_utils import LiveParameters, StartupError, declare_parameters, run_node
 from bhr_driver.params import param
 from bhr_driver.sim.chain import FaultConfig, SimChain, SimClock, SimConfigError, default_config_dir
 from bhr_driver.sim.ports import PtyServer, TcpServer
@@ -39,16 +41,20 @@ class Ax12SimParams:
     real_time_factor: float = param(1.0, "simulated seconds per wall second", value_range=(0.001, 1000.0))
     publish_clock: bool = param(True, "publish /clock from the simulation clock")
     clock_rate_hz: float = param(100.0, "rate of /clock and sim/joint_states (wall time)", value_range=(1.0, 1000.0))
-    drop_rate: float = param(0.0, "fraction of status packets dropped", value_range=(0.0, 1.0))
+    drop_rate: float = param(0.0, "fraction of status packets dropped", value_range=(0.0, 1.0), live=True)
     corrupt_rate: float = param(
-        0.0, "fraction of status packets corrupted (byte flipped or truncated)", value_range=(0.0, 1.0)
+        0.0, "fraction of status packets corrupted (byte flipped or truncated)", value_range=(0.0, 1.0), live=True
     )
-    delay_rate: float = param(0.0, "fraction of status packets delayed by delay_s", value_range=(0.0, 1.0))
-    delay_s: float = param(0.0, "extra delay of the delayed status packets, seconds", value_range=(0.0, 10.0))
+    delay_rate: float = param(0.0, "fraction of status packets delayed by delay_s", value_range=(0.0, 1.0), live=True)
+    delay_s: float = param(
+        0.0, "extra delay of the delayed status packets, seconds", value_range=(0.0, 10.0), live=True
+    )
     silent_ids: list = param(
         [], "servo ids that execute instructions but never answer; [] = none", array_type="integer"
     )
-    vanish_duration_s: float = param(1.0, "how long ~/vanish removes the port, seconds", value_range=(0.0, 3600.0))
+    vanish_duration_s: float = param(
+        1.0, "how long ~/vanish removes the port, seconds", value_range=(0.0, 3600.0), live=True
+    )
     seed: int = param(0, "seed of the fault injection", value_range=(0, 2**31 - 1))
 
     def __post_init__(self) -> None:
@@ -133,8 +139,14 @@ class Ax12SimNode(Node):
         if p.port_file:
             write_atomically(p.port_file, client_path + "\n")
             self._port_file = Path(p.port_file)
+        self.params = LiveParameters(self, p, self._apply_params)
         # Harnesses read this one line to find the port.
         print(f"ax12_sim: serving {len(self.chain)} AX-12A servos on {client_path}", flush=True)
+
+    def _apply_params(self, new: Ax12SimParams, _other: dict) -> None:
+        """A ``ros2 param set`` of the faults (from the next status packet) or of the vanish duration."""
+        self.chain.faults = new.fault_config()
+        self.vanish_duration_s = new.vanish_duration_s
 
     def _on_vanish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.chain.vanish(self.vanish_duration_s)
