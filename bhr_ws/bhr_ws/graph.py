@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -25,7 +26,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DomainLease", "GraphError", "NodeGraph", "NodeProcess", "Probe", "interrupt_on_signals", "ros_environment"]
+__all__ = [
+    "DomainLease",
+    "GraphError",
+    "NodeGraph",
+    "NodeProcess",
+    "Probe",
+    "interrupt_on_signals",
+    "normalise_namespace",
+    "resolve_name",
+    "ros_environment",
+]
 
 # ROS_DOMAIN_ID on Linux must stay within 0..101 (higher ids collide with ephemeral ports);
 # 0 is everybody's default, so leases start at 1.
@@ -197,6 +208,7 @@ class NodeGraph:
         name: str | None = None,
         ros_args: Iterable[str] = (),
         node_name: str | None = None,
+        namespace: str | None = None,
     ) -> NodeProcess:
         """Start a node executable.
 
@@ -215,14 +227,23 @@ class NodeGraph:
         node_name : str, optional
             The ROS node name (``-r __node:=``; default the executable's own), e.g. to follow two babblers'
             ``~/progress`` apart.
+        namespace : str, optional
+            The node's namespace (``-r __ns:=``), e.g. ``"/bhr2"`` for a second robot in the same domain: every
+            node's relative names (``joint_states``, ``~/progress``) resolve inside it. The label (and so the log
+            files) then starts with the namespace, so two robots' nodes are told apart.
         """
-        label = name or executable
+        if namespace is not None:
+            namespace = normalise_namespace(namespace)
+        ns_label = "" if namespace in (None, "/") else namespace.strip("/").replace("/", "_") + "_"
+        label = ns_label + (name or executable)
         existing = {c.name for c in self.children}
         suffix = 1
         while label in existing:
             suffix += 1
-            label = f"{name or executable}_{suffix}"
+            label = f"{ns_label}{name or executable}_{suffix}"
         argv = [find_executable(executable), *args, "--ros-args", *ros_args]
+        if namespace not in (None, "/"):
+            argv += ["-r", f"__ns:={namespace}"]
         if node_name is not None:
             argv += ["-r", f"__node:={node_name}"]
         for key, value in (params or {}).items():
@@ -262,6 +283,35 @@ class NodeGraph:
         if self._lease is not None:
             self._lease.release()
             self._lease = None
+
+
+def normalise_namespace(namespace: str) -> str:
+    """``"bhr2"`` or ``"/bhr2/"`` -> ``"/bhr2"`` (``""`` -> ``"/"``); raises ValueError on an invalid ROS name.
+
+    A ROS namespace is made of tokens of letters, digits and underscores, none starting with a digit.
+    """
+    text = namespace.strip()
+    tokens = text.strip("/").split("/") if text.strip("/") else []
+    if not all(re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", t) for t in tokens):
+        raise ValueError(
+            f"namespace {namespace!r} is not a ROS namespace (tokens of [A-Za-z0-9_] not starting with a digit, "
+            "separated by single '/')"
+        )
+    return "/" + "/".join(tokens)
+
+
+def resolve_name(name: str, namespace: str = "/") -> str:
+    """The fully qualified name of a topic or service ``name`` seen from a node in ``namespace``.
+
+    Absolute names (``/clock``) stay as they are; relative ones (``joint_states``) go into the namespace.
+    Private names (``~/progress``) need the node's name and are not accepted here.
+    """
+    if name.startswith("~"):
+        raise ValueError(f"{name!r} is a private name: it resolves against a node's name, not a namespace")
+    if name.startswith("/"):
+        return name
+    ns = normalise_namespace(namespace)
+    return f"{ns.rstrip('/')}/{name}"
 
 
 def _param_literal(value: Any) -> str:
@@ -317,7 +367,11 @@ class MessageCollector:
 
 
 class Probe:
-    """An rclpy node in the calling process, joined to a graph's domain, spun in a thread."""
+    """An rclpy node in the calling process, joined to a graph's domain, spun in a thread.
+
+    The probe lives in the root namespace: a relative name (``joint_states``) means ``/joint_states``. To reach a
+    robot started under a namespace, pass absolute names (``resolve_name("joint_states", "/bhr2")``).
+    """
 
     def __init__(self, domain_id: int, name: str = "bhr_probe") -> None:
         import rclpy

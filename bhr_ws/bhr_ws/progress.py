@@ -1,7 +1,7 @@
 """Following the nodes a command started: their milestones on ``~/progress``, their subscriptions, their exit.
 
 Every long-running node (babbler, explorer, learner, imitator) publishes its milestone lines (``trial 3/20``,
-``pose 5/30, ETA 40 s``, ...) on ``/<node name>/progress`` (std_msgs/String, latched:
+``pose 5/30, ETA 40 s``, ...) on ``<namespace>/<node name>/progress`` (std_msgs/String, latched:
 :data:`bhr_driver.node_utils.PROGRESS_QOS`) as it logs them. :class:`ProgressRelay` passes the ones that match
 its patterns on to the terminal, once each; :func:`wait_for_subscriptions` waits, by graph introspection, until a
 node (the recorder) subscribes to its topics; :func:`wait_exit` waits for a node to finish by itself. A child's
@@ -18,7 +18,7 @@ from typing import Any, Protocol
 from std_msgs.msg import String
 
 from bhr_driver.node_utils import PROGRESS_QOS
-from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, Probe
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, Probe, normalise_namespace, resolve_name
 
 __all__ = ["ProgressRelay", "Say", "progress_topic", "say", "wait_exit", "wait_for_subscriptions"]
 
@@ -32,9 +32,9 @@ def say(text: str) -> None:
     print(f"[bhr {time.strftime('%H:%M:%S')}] {text}", flush=True)
 
 
-def progress_topic(node_name: str) -> str:
-    """The ``~/progress`` topic of the node named ``node_name`` (in the root namespace)."""
-    return f"/{node_name}/progress"
+def progress_topic(node_name: str, namespace: str = "/") -> str:
+    """The ``~/progress`` topic of the node named ``node_name`` in ``namespace`` (``/bhr2/babbler/progress``)."""
+    return resolve_name(f"{node_name}/progress", namespace)
 
 
 class _Messages(Protocol):
@@ -50,10 +50,12 @@ class ProgressRelay:
 
     @classmethod
     def follow(
-        cls, probe: Probe, node_name: str, patterns: Iterable[str], emit: Say, prefix: str = ""
+        cls, probe: Probe, node_name: str, patterns: Iterable[str], emit: Say, prefix: str = "", namespace: str = "/"
     ) -> ProgressRelay:
-        """Subscribe ``probe`` to ``node_name``'s ``~/progress``; start it before the node publishes much."""
-        return cls(probe.subscribe(progress_topic(node_name), String, PROGRESS_QOS), patterns, emit, prefix)
+        """Subscribe ``probe`` to ``~/progress`` of the node ``node_name`` in ``namespace``; start it before the
+        node publishes much."""
+        topic = progress_topic(node_name, namespace)
+        return cls(probe.subscribe(topic, String, PROGRESS_QOS), patterns, emit, prefix)
 
     def new_lines(self) -> list[str]:
         """Every line received since the last call (unfiltered)."""
@@ -96,19 +98,23 @@ def wait_exit(graph: NodeGraph, proc: NodeProcess, timeout: float, relays: tuple
 
 
 def wait_for_subscriptions(
-    graph: NodeGraph, proc: NodeProcess, node_name: str, topics: Iterable[str], timeout: float
+    graph: NodeGraph, proc: NodeProcess, node_name: str, topics: Iterable[str], timeout: float, namespace: str = "/"
 ) -> None:
-    """Wait until the node ``node_name`` (run by ``proc``) subscribes to every one of ``topics``.
+    """Wait until the node ``node_name`` in ``namespace`` (run by ``proc``) subscribes to every one of ``topics``.
 
-    Seen through the graph (the probe's view of who subscribes to what); fails early if any child of ``graph``
-    died.
+    Relative topic names resolve in ``namespace``, as the node's own do. Seen through the graph (the probe's view
+    of who subscribes to what); fails early if any child of ``graph`` died.
     """
-    wanted = [t if t.startswith("/") else f"/{t}" for t in topics]
+    ns = normalise_namespace(namespace)
+    wanted = [resolve_name(t, ns) for t in topics]
     node = graph.probe.node
     deadline = time.monotonic() + timeout
 
     def subscribed(topic: str) -> bool:
-        return any(info.node_name == node_name for info in node.get_subscriptions_info_by_topic(topic))
+        return any(
+            info.node_name == node_name and info.node_namespace == ns
+            for info in node.get_subscriptions_info_by_topic(topic)
+        )
 
     while not all(subscribed(t) for t in wanted):
         graph.check_alive()

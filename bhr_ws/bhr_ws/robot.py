@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, normalise_namespace
 from bhr_ws.worlds import SIM_FILE, World
 
 __all__ = ["start_robot", "wait_for_file"]
@@ -34,6 +34,8 @@ def start_robot(
     seed: int = 0,
     world: World | None = None,
     world_dir: Path | None = None,
+    namespace: str = "/",
+    publish_clock: bool = True,
 ) -> dict[str, Any]:
     """Driver and camera of either robot; returns the parameters every other node needs (sim time or not).
 
@@ -42,6 +44,12 @@ def start_robot(
     the world's files are written into ``world_dir`` (default ``<graph work dir>/world``) and ``ax12_sim``
     simulates it, the camera renders its build, power-on pose and imperfections (seeded with ``seed``).
 
+    With ``namespace`` (``"/bhr2"``) every node of the robot runs in it, so its topics are ``/bhr2/joint_states``,
+    ``/bhr2/camera/image_raw``, ... and a second robot can share the domain. ``/clock`` stays global (the ROS
+    convention: one time source per domain): of two simulated robots in one domain only the first publishes it;
+    start the others with ``publish_clock=False`` and the same ``rtf``, and they run on the first one's time (their
+    nodes still ``use_sim_time``). See README, "Two robots, two machines".
+
     Raises
     ------
     ValueError
@@ -49,27 +57,36 @@ def start_robot(
     """
     if world is not None and robot != "sim":
         raise ValueError("a world is the simulated robot's physical truth; the real robot has its own")
+    ns = normalise_namespace(namespace)
+    # Files of one robot: apart from another robot's in the same graph folder.
+    prefix = "" if ns == "/" else ns.strip("/").replace("/", "_") + "_"
     if robot == "sim":
         timing = {"use_sim_time": True}
-        port_file = graph.work_dir / "ax12_sim.port"
+        port_file = graph.work_dir / f"{prefix}ax12_sim.port"
         port_file.unlink(missing_ok=True)
-        simulator = {"port_file": str(port_file), "real_time_factor": float(rtf), "publish_clock": True, "seed": seed}
+        simulator = {
+            "port_file": str(port_file),
+            "real_time_factor": float(rtf),
+            "publish_clock": publish_clock,
+            "seed": seed,
+        }
         view = {"source": "sim", "scene": scene, "rate_hz": rate_hz}
         if world is not None:
-            folder = world.write(world_dir if world_dir is not None else graph.work_dir / "world")
+            folder = world.write(world_dir if world_dir is not None else graph.work_dir / f"{prefix}world")
             simulator["config"] = str(folder / SIM_FILE)
             view |= {**world.camera_parameters(folder), "seed": seed}
-        sim = graph.start("ax12_sim", simulator)
+        sim = graph.start("ax12_sim", simulator, namespace=ns)
         # The simulated chain is a Python process sharing the host's cores with the rest of the graph, not a servo
         # answering in microseconds: while the graph starts (every node importing at once) its replies can come
         # tens of ms late, so the driver allows it more time and more start-up pings than a USB adapter needs.
         patient = {"reply_margin_s": SIM_REPLY_MARGIN_S, "startup_ping_attempts": SIM_STARTUP_PINGS}
-        graph.start("dynamixel_driver", {"port": wait_for_file(port_file, sim, 30.0), **patient, **timing})
-        graph.start("camera", {**view, **timing})
+        port = wait_for_file(port_file, sim, 30.0)
+        graph.start("dynamixel_driver", {"port": port, **patient, **timing}, namespace=ns)
+        graph.start("camera", {**view, **timing}, namespace=ns)
     else:
         timing = {}
-        graph.start("dynamixel_driver", {"port": port})
-        graph.start("camera", {"source": camera, "rate_hz": 30.0})
+        graph.start("dynamixel_driver", {"port": port}, namespace=ns)
+        graph.start("camera", {"source": camera, "rate_hz": 30.0}, namespace=ns)
     return timing
 
 

@@ -1,7 +1,10 @@
 """What a simulation owner publishes: the simulation's clock on ``/clock`` and the ground truth.
 
 Shared by ``ax12_sim`` and ``dynamixel_driver port:=sim`` (whichever process owns the chain owns its
-clock). ``sim/joint_states`` carries the physical joint angles under the physical joint names, so the
+clock). ``/clock`` is absolute on purpose: by ROS convention a domain has one time source, whatever namespace
+the robot runs in. Two simulations in one domain must not both publish it (their times differ): the second
+runs with ``publish_clock:=false``, and a simulation that sees another ``/clock`` publisher says so once.
+``sim/joint_states`` carries the physical joint angles under the physical joint names, so the
 simulated camera and the tests see the world as it is, whatever the wiring the driver was told.
 """
 
@@ -19,6 +22,8 @@ from bhr_driver.sim.chain import SimChain, SimClock
 from bhr_driver.sim.control_table import TICKS_PER_DEGREE
 
 _RAD_PER_TICK = math.radians(1.0 / TICKS_PER_DEGREE)
+#: How often (wall seconds) a clock-publishing simulation looks for another /clock publisher, until it finds one.
+CLOCK_CHECK_PERIOD_S = 2.0
 
 
 class SimOutputs:
@@ -48,10 +53,26 @@ class SimOutputs:
             qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
             self._clock_pub = node.create_publisher(ClockMsg, "/clock", qos)
         self._truth_pub = node.create_publisher(JointState, "sim/joint_states", 10)
+        self._node = node
+        self._ticks = 0
+        self._clock_check_ticks = max(1, round(rate_hz * CLOCK_CHECK_PERIOD_S))
         steady_timer(node, 1.0 / rate_hz, self.publish)
+
+    def _check_single_clock(self) -> None:
+        """Warn once if another process also publishes /clock (two time sources: stamps would jump between them)."""
+        others = self._node.count_publishers("/clock") - 1
+        if others > 0:
+            self._node.get_logger().warning(
+                f"{others} other publisher(s) of /clock in this ROS domain: two simulations publish their own times. "
+                "Run every simulation but one with publish_clock:=false (README, 'Two robots, two machines')"
+            )
+            self._clock_check_ticks = 0
 
     def publish(self) -> None:
         """Publish one /clock tick and one ground-truth joint state."""
+        self._ticks += 1
+        if self._clock_pub is not None and self._clock_check_ticks and self._ticks % self._clock_check_ticks == 0:
+            self._check_single_clock()
         stamp_sec, stamp_nsec = divmod(self.clock.now_ns(), 1_000_000_000)
         if self._clock_pub is not None:
             msg = ClockMsg()
