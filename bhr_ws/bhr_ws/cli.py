@@ -94,6 +94,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         stages=(args.stage,) if args.stage else STAGES,
         rtf=args.rtf,
         world=world,
+        record_images=args.record_images,
     )
     return pipeline.run_demo(options, sys.argv[1:])
 
@@ -195,6 +196,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE|random:N",
         help="simulated robot: the world (an overlay on config/sim_robot.yaml, see config/worlds/example.yaml) or "
         "random world N; default the packaged world, or the one the run folder's earlier stages ran in",
+    )
+    demo.add_argument(
+        "--record-images",
+        action="store_true",
+        help="also record camera/image_raw (zstd-compressed, about 290 MB per minute at 10 frames/s) into "
+        "bags/<stage bag>_images beside each stage's bag, to look at in Foxglove (docs/foxglove_layout.json)",
     )
     demo.set_defaults(func=cmd_demo)
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -53,9 +54,11 @@ def start_robot(
     bag: Path | None = None,
     world: World | None = None,
     world_dir: Path | None = None,
+    images_bag: Path | None = None,
 ) -> list[NodeProcess]:
-    """Start the driver, camera, marker tracker (and recorder into ``bag``) in ``graph`` (in ``world``, when
-    given: see :func:`bhr_ws.robot.start_robot`)."""
+    """Start the driver, camera, marker tracker (and recorder into ``bag``; another of the camera and the same
+    topics into ``images_bag``, chunk-compressed) in ``graph`` (in ``world``, when given: see
+    :func:`bhr_ws.robot.start_robot`)."""
     clock = start_driver_and_camera(
         graph,
         robot=robot,
@@ -69,9 +72,14 @@ def start_robot(
     )
     children = list(graph.children)
     children.append(graph.start("marker_tracker", clock))
+    topics = ["joint_states", "joint_commands", "markers", "imitation/motion"]
     if bag is not None:
-        topics = ["joint_states", "joint_commands", "markers", "imitation/motion"]
         children.append(graph.start("recorder", {"output": str(bag), "topics": topics, **clock}))
+    if images_bag is not None:
+        if images_bag.exists():
+            shutil.rmtree(images_bag)
+        params = {"output": str(images_bag), "topics": ["camera/image_raw", *topics], "compression": "zstd", **clock}
+        children.append(graph.start("recorder", params, name="recorder_images", node_name="recorder_images"))
     return children
 
 
@@ -187,6 +195,7 @@ def run_imitation(
     graph_logs: Path | None = None,
     world: World | None = None,
     world_dir: Path | None = None,
+    images_bag: Path | None = None,
 ) -> dict:
     """Imitate BVH files (none: the four generated demonstrations) on the robot; returns the parsed dtw.json.
 
@@ -206,6 +215,8 @@ def run_imitation(
         ``"sim"``, or ``"real"`` with the servo bus ``port`` and the camera device.
     bag
         Record joint_states, joint_commands, markers and imitation/motion into this bag folder.
+    images_bag
+        Record the camera too, with the same topics, into this bag folder (``bhr demo --record-images``).
     graph_logs
         Folder for the node processes' logs (default ``out / "processes"``).
     world, world_dir
@@ -220,7 +231,17 @@ def run_imitation(
     sim = robot == "sim"
     with NodeGraph(Path(graph_logs) if graph_logs else out / "processes") as graph:
         say(f"starting the robot ({'simulated, RTF ' + str(rtf) if sim else port}) in ROS domain {graph.domain_id}")
-        start_robot(graph, robot=robot, rtf=rtf, port=port, camera=camera, bag=bag, world=world, world_dir=world_dir)
+        start_robot(
+            graph,
+            robot=robot,
+            rtf=rtf,
+            port=port,
+            camera=camera,
+            bag=bag,
+            world=world,
+            world_dir=world_dir,
+            images_bag=images_bag,
+        )
         try:
             return run_imitator(graph, Path(run_dir), bvh_files, out=out, seed=seed, rtf=rtf, say=say, sim_time=sim)
         except GraphError as exc:

@@ -58,6 +58,14 @@ REAL_ROBOT_SETUP = {
 BABBLER_MILESTONES = (r"trial \d+/\d+", r"babbling done")
 EXPLORER_MILESTONES = (r"pose \d+/\d+", r"stop", r"exploration finished")
 LEARNER_MILESTONES = (r"^stage \d: ", r"learning: \d+/\d+ \(\d+0 %\)", r"epoch \d+00,")
+#: ``--record-images``: the camera goes into a bag of its own beside each stage's bag (``bags/<name>_images``),
+#: chunk-compressed, with the stage's topics again so that it alone shows a run in Foxglove (docs/foxglove_layout.json).
+#: The stage's own bag stays as without the flag: the learner reads no images. A 640x480 rgb8 frame is 921.6 kB:
+#: 553 MB per minute of bag time at 10 frames/s raw, about 290 MB with zstd (ratio 1.9 on the rendered scenes);
+#: see README, "Recording the camera".
+IMAGE_TOPIC = "camera/image_raw"
+IMAGE_BAG_SUFFIX = "_images"
+IMAGE_COMPRESSION = "zstd"
 
 
 class DemoError(RuntimeError):
@@ -126,6 +134,8 @@ class DemoOptions:
     rtf: float = 2.0
     #: The simulated world (None: the packaged one, config/sim_robot.yaml).
     world: World | None = None
+    #: Also record camera/image_raw, into ``bags/<stage bag>_images`` (``--record-images``).
+    record_images: bool = False
 
     @property
     def plan(self) -> Plan:
@@ -157,13 +167,71 @@ def _start_robot(graph: NodeGraph, options: DemoOptions, scene: str, rate_hz: fl
 
 
 def start_recorder(
-    graph: NodeGraph, bag: Path, topics: list[str], timing: dict[str, Any], name: str, listening: list[str]
+    graph: NodeGraph,
+    bag: Path,
+    topics: list[str],
+    timing: dict[str, Any],
+    name: str,
+    listening: list[str],
+    compression: str = "",
 ) -> NodeProcess:
     """Start a ``recorder`` (ROS node ``name``) of ``topics`` into ``bag``; returns once it subscribes to
     ``listening`` (the streams already published: it subscribes to a topic once it sees its type)."""
-    recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **timing}, name=name, node_name=name)
+    params = {"output": str(bag), "topics": topics, "compression": compression, **timing}
+    recorder = graph.start("recorder", params, name=name, node_name=name)
     wait_for_subscriptions(graph, recorder, name, listening, 90)
     return recorder
+
+
+def image_bag(bag: Path) -> Path:
+    """Where ``--record-images`` records the camera of the stage whose bag is ``bag``."""
+    return bag.with_name(bag.name + IMAGE_BAG_SUFFIX)
+
+
+def image_bag_topics(topics: list[str]) -> list[str]:
+    """The topics of an images bag: the camera first, then the stage's own (so that the bag alone shows the run)."""
+    return [IMAGE_TOPIC, *(t for t in topics if t != IMAGE_TOPIC)]
+
+
+@dataclass
+class StageRecording:
+    """The recorders of one stage's session: its bag, and with ``--record-images`` the camera's bag beside it."""
+
+    recorders: list[tuple[NodeProcess, Path]]
+
+    @classmethod
+    def start(
+        cls,
+        graph: NodeGraph,
+        bag: Path,
+        topics: list[str],
+        timing: dict[str, Any],
+        name: str,
+        listening: list[str],
+        record_images: bool,
+    ) -> StageRecording:
+        """Start the recorder(s); each returns once it subscribes to ``listening`` (images too, for the second)."""
+        recorders = [(start_recorder(graph, bag, topics, timing, name, listening), bag)]
+        if record_images:
+            images = image_bag(bag)
+            if images.exists():
+                shutil.rmtree(images)  # a repeated stage records afresh, as its bag does
+            recorder = start_recorder(
+                graph,
+                images,
+                image_bag_topics(topics),
+                timing,
+                name + IMAGE_BAG_SUFFIX,
+                image_bag_topics(listening),
+                compression=IMAGE_COMPRESSION,
+            )
+            recorders.append((recorder, images))
+        return cls(recorders)
+
+    def stop(self, emit: Say) -> None:
+        """Stop every recorder (each finalises its bag; see :func:`stop_recorder`), the stage's own bag last."""
+        for recorder, bag in reversed(self.recorders):
+            stop_recorder(recorder, bag, bag.name, emit)
 
 
 def stop_recorder(recorder: NodeProcess, bag: Path, what: str, emit: Say) -> None:
@@ -248,13 +316,14 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
             if bag.exists():
                 shutil.rmtree(bag)  # a repeated --stage 1 into the same folder records afresh
             topics = ["joint_states", "egomotion/fixation", "egomotion/rotation", "babble/trial"]
-            recorder = start_recorder(graph, bag, topics, timing, f"recorder_{bag_name}", topics[:3])
+            recorder = f"recorder_{bag_name}"
+            recording = StageRecording.start(graph, bag, topics, timing, recorder, topics[:3], options.record_images)
             babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": options.seed}
             name = f"babbler_{design}"
             relay = ProgressRelay.follow(graph.probe, name, BABBLER_MILESTONES, emit, f"  babbler ({design}): ")
             babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=name, node_name=name)
             wait_exit(graph, babbler, 120 + 3 * session_s, (relay,))
-            stop_recorder(recorder, bag, bag_name, emit)
+            recording.stop(emit)
             bags[design] = bag
         emit("stage 1: learning the body schema (learner ~/train)")
         message = train_with_learner(graph, 1, bags["independent"], run, options.seed, emit)
@@ -357,11 +426,12 @@ def run_stage2(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         timing = _start_robot(graph, options, "sit", 10.0)
         graph.start("marker_tracker", timing)
         topics = ["joint_states", "joint_commands", "markers"]
-        recorder = start_recorder(graph, bag, topics, timing, "recorder", ["joint_states", "markers"])
+        listening = ["joint_states", "markers"]
+        recording = StageRecording.start(graph, bag, topics, timing, "recorder", listening, options.record_images)
         relay = ProgressRelay.follow(graph.probe, "explorer", EXPLORER_MILESTONES, emit, "  explorer: ")
         explorer = graph.start("explorer", {"poses": plan.poses, "seed": options.seed, "out": str(run), **timing})
         wait_exit(graph, explorer, 120 + 10 * plan.poses, (relay,))
-        stop_recorder(recorder, bag, "exploration", emit)
+        recording.stop(emit)
         emit(f"stage 2: training PONNET both ways ({plan.epochs} epochs, learner ~/train)")
         message = train_with_learner(graph, 2, bag, run, options.seed, emit, epochs=plan.epochs)
         emit(f"stage 2: {message.removeprefix('succeeded: ').removeprefix('stage 2: ')}")
@@ -407,6 +477,7 @@ def run_stage3(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
         port=options.port,
         camera=options.camera,
         bag=bag,
+        images_bag=image_bag(bag) if options.record_images else None,
         graph_logs=run / "processes" / "stage3",
         world=options.world,
         world_dir=options.world_dir,

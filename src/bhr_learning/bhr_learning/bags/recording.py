@@ -39,6 +39,7 @@ class RecorderParams:
     chunk_period_s: float = param(
         0.5, "Write a chunk once it is this old even if not full (0 = when full)", value_range=(0.0, 60.0)
     )
+    compression: str = param("", "MCAP chunk compression: '' (none), 'zstd' or 'lz4'", choices=("", "zstd", "lz4"))
     fsync: bool = param(True, "fsync every chunk, so a power loss keeps every written chunk")
     queue_size_mb: int = param(
         256,
@@ -68,6 +69,7 @@ class RecorderParams:
         return {
             "chunk_size": self.chunk_size_kb * 1024,
             "chunk_period_s": self.chunk_period_s,
+            "compression": self.compression,
             "split_size": int(self.split_size_mb * 1e6),
             "split_duration_ns": int(self.split_duration_s * 1e9),
             "fsync": self.fsync,

@@ -69,6 +69,10 @@ class BagWriter:
         MCAP chunk size in bytes: the most a crash can lose, besides ``chunk_period_s``.
     chunk_period_s : float
         A chunk is written once it is this old even if not full (0 = only when full).
+    compression : str
+        MCAP chunk compression: ``""`` (none), ``"zstd"`` or ``"lz4"``. Inside the MCAP files, so readers
+        (rosbag2's MCAP storage, Foxglove, ours) decompress as they read; ``metadata.yaml`` keeps no file-level
+        compression.
     split_size : int
         Start a new ``.mcap`` file once the current one holds this many bytes (0 = never).
     split_duration_ns : int
@@ -85,6 +89,7 @@ class BagWriter:
         *,
         chunk_size: int = 1 << 20,
         chunk_period_s: float = 0.5,
+        compression: str = "",
         split_size: int = 0,
         split_duration_ns: int = 0,
         fsync: bool = False,
@@ -98,6 +103,7 @@ class BagWriter:
         self.path.mkdir(parents=True, exist_ok=True)
         self.chunk_size = chunk_size
         self.chunk_period_s = chunk_period_s
+        self.compression = compression
         self.split_size = split_size
         self.split_duration_ns = split_duration_ns
         self.fsync = fsync
@@ -123,6 +129,7 @@ class BagWriter:
             library="bhr_learning (rosbag2 metadata v9)",
             chunk_size=self.chunk_size,
             chunk_period_s=self.chunk_period_s,
+            compression=self.compression,
             fsync=self.fsync,
         )
         self._schema_ids = {}
