@@ -8,7 +8,7 @@ recorder:
     storage: mcap               # only mcap
     chunk_size_kb: 1024         # a crash loses at most one chunk: chunk_size_kb or chunk_period_s of data
     chunk_period_s: 0.5
-    compression: ""             # MCAP chunk compression: "" (none), zstd or lz4; bhr demo --record-images uses zstd
+    compression: ""             # MCAP chunk compression: "" (none), zstd or lz4; bhr demo --record-images uses lz4
     fsync: true                 # fsync each chunk (survives power loss, not only SIGKILL)
     queue_size_mb: 256          # writer-thread queue bound; messages beyond it are dropped and counted
     qos_depth: 100              # history depth of each recording subscription

@@ -84,7 +84,7 @@ def test_images_are_recorded_only_with_the_flag(ros_graph, tmp_path):
         _, first = next(reader.decoded(["/camera/image_raw"]))
         assert (first.width, first.height, first.encoding) == (640, 480, "rgb8")
         recorded = reader.topics["/camera/image_raw"].count
-    assert chunk_compressions(image_bag(on)) == {"zstd"}
+    assert chunk_compressions(image_bag(on)) == {"lz4"}
     assert chunk_compressions(on) == {""}
     assert image_count_by_mcap(image_bag(on)) == recorded
     ros_graph.check_alive()

@@ -200,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--record-images",
         action="store_true",
-        help="also record camera/image_raw (zstd-compressed, about 290 MB per minute at 10 frames/s) into "
+        help="also record camera/image_raw (lz4-compressed, about 420 MB per minute at 10 frames/s) into "
         "bags/<stage bag>_images beside each stage's bag, to look at in Foxglove (docs/foxglove_layout.json)",
     )
     demo.set_defaults(func=cmd_demo)

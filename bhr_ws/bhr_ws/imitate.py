@@ -26,6 +26,7 @@ from bhr_imitation.cli import format_matrix
 from bhr_imitation.table3 import Table3File, Table3FileError
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signals
 from bhr_ws.progress import FINAL_LINES_S, ProgressRelay, Say, say
+from bhr_ws.robot import IMAGE_COMPRESSION, IMAGE_TOPIC
 from bhr_ws.robot import start_robot as start_driver_and_camera
 from bhr_ws.run_folders import RUNS_DIR, latest_run
 from bhr_ws.worlds import World
@@ -78,7 +79,12 @@ def start_robot(
     if images_bag is not None:
         if images_bag.exists():
             shutil.rmtree(images_bag)
-        params = {"output": str(images_bag), "topics": ["camera/image_raw", *topics], "compression": "zstd", **clock}
+        params = {
+            "output": str(images_bag),
+            "topics": [IMAGE_TOPIC, *topics],
+            "compression": IMAGE_COMPRESSION,
+            **clock,
+        }
         children.append(graph.start("recorder", params, name="recorder_images", node_name="recorder_images"))
     return children
 

@@ -42,7 +42,7 @@ from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
 from bhr_ws.imitate import run_imitation
 from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscriptions
 from bhr_ws.report import write_report
-from bhr_ws.robot import start_robot
+from bhr_ws.robot import IMAGE_COMPRESSION, IMAGE_TOPIC, start_robot
 from bhr_ws.run_folders import RUN_FILE, STAGES, RunRecord
 from bhr_ws.world_check import CHECK_FILE, check_inverse
 from bhr_ws.worlds import World, load_world
@@ -59,13 +59,10 @@ BABBLER_MILESTONES = (r"trial \d+/\d+", r"babbling done")
 EXPLORER_MILESTONES = (r"pose \d+/\d+", r"stop", r"exploration finished")
 LEARNER_MILESTONES = (r"^stage \d: ", r"learning: \d+/\d+ \(\d+0 %\)", r"epoch \d+00,")
 #: ``--record-images``: the camera goes into a bag of its own beside each stage's bag (``bags/<name>_images``),
-#: chunk-compressed, with the stage's topics again so that it alone shows a run in Foxglove (docs/foxglove_layout.json).
-#: The stage's own bag stays as without the flag: the learner reads no images. A 640x480 rgb8 frame is 921.6 kB:
-#: 553 MB per minute of bag time at 10 frames/s raw, about 290 MB with zstd (ratio 1.9 on the rendered scenes);
-#: see README, "Recording the camera".
-IMAGE_TOPIC = "camera/image_raw"
+#: chunk-compressed (:data:`bhr_ws.robot.IMAGE_COMPRESSION`), with the stage's topics again so that it alone shows a
+#: run in Foxglove (docs/foxglove_layout.json). The stage's own bag stays as without the flag: the learner reads no
+#: images. Sizes: README, "Recording the camera" (benchmarks/image_bag_size.py).
 IMAGE_BAG_SUFFIX = "_images"
-IMAGE_COMPRESSION = "zstd"
 
 
 class DemoError(RuntimeError):

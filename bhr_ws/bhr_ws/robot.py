@@ -15,8 +15,13 @@ from typing import Any
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, normalise_namespace
 from bhr_ws.worlds import SIM_FILE, World
 
-__all__ = ["start_robot", "wait_for_file"]
+__all__ = ["IMAGE_COMPRESSION", "IMAGE_TOPIC", "start_robot", "wait_for_file"]
 
+#: The camera's images, and the MCAP chunk compression they are recorded with (``bhr demo --record-images``): lz4
+#: keeps 1.3-1.4x less on disk for about 5 % of a core at the demo's rates, where zstd keeps 1.9x for 15-40 %
+#: (benchmarks/image_bag_size.py), too much beside a stage on two cores.
+IMAGE_TOPIC = "camera/image_raw"
+IMAGE_COMPRESSION = "lz4"
 #: Driver settings against the simulated chain on a pty (see :func:`start_robot`).
 SIM_REPLY_MARGIN_S = 0.02
 SIM_STARTUP_PINGS = 10
