@@ -469,6 +469,7 @@ def train_stage2(
             epochs=options.epochs,
             hidden=options.hidden,
             progress=progress,
+            namespace=options.namespace,
         )
     except (BagError, DatasetError, Stage2Error, ValueError) as exc:
         raise LearnerError(f"stage 2: {exc}") from exc

@@ -2,7 +2,7 @@
 
 ``learner stage1 --bag BAG --out DIR [--seed N] [--readout NAME] [...]`` runs
 :func:`bhr_learning.learner.train_stage1` (writes ``DIR/body_schema.yaml`` and ``DIR/babbling_data.csv``);
-``learner stage2 --bag BAG --out DIR [--seed N] [--epochs N] [--hidden N]`` runs
+``learner stage2 --bag BAG --out DIR [--seed N] [--epochs N] [--hidden N] [--namespace NS]`` runs
 :func:`bhr_learning.learner.train_stage2`. Prints progress lines (``[learner] ...``, unless ``--quiet``) and
 a one-paragraph result. Exit status 0 on success, 1 on an error (a missing or unreadable bag, a missing
 topic: one line naming it), 2 on a usage error. Without a subcommand the ``learner`` executable runs the
@@ -53,6 +53,7 @@ def parser() -> argparse.ArgumentParser:
     s1.add_argument("--robot-description", default="", help="robot description YAML (default config/robot.yaml)")
     s2.add_argument("--epochs", type=int, default=d.epochs, help="PONNET training epochs (the study: 1000)")
     s2.add_argument("--hidden", type=int, default=d.hidden, help="PONNET hidden neurons (the study: 100)")
+    s2.add_argument("--namespace", default=d.namespace, help="namespace of the robot's topics (default /)")
     return result
 
 
@@ -72,7 +73,7 @@ def options_from(args: argparse.Namespace) -> TrainingOptions:
             trial_topic=args.trial_topic,
             robot_description=args.robot_description,
         )
-    return TrainingOptions(seed=args.seed, epochs=args.epochs, hidden=args.hidden)
+    return TrainingOptions(seed=args.seed, epochs=args.epochs, hidden=args.hidden, namespace=args.namespace)
 
 
 def cli(argv: Sequence[str]) -> int:

@@ -84,14 +84,16 @@ def seen_markers(q: np.ndarray) -> np.ndarray:
     return np.array(features)
 
 
-def write_bag(path, frames: int, seed: int = 0):
-    """``frames`` camera frames at 10 Hz of random forward-reaching poses; returns (joints, markers) per frame."""
+def write_bag(path, frames: int, seed: int = 0, namespace: str = ""):
+    """``frames`` camera frames at 10 Hz of random forward-reaching poses; returns (joints, markers) per frame.
+
+    With ``namespace`` (``"/bhr2"``) the topics are the ones a recorder in that namespace writes."""
     rng = np.random.default_rng(seed)
     low = np.array([0.3, 0.3, -0.3, -0.3, -0.5, -0.5])
     high = np.array([1.4, 1.4, 0.8, 0.8, 1.2, 1.2])
     writer = BagWriter(path)
-    js = writer.add_topic(topic_spec("/joint_states", "sensor_msgs/msg/JointState"))
-    mk = writer.add_topic(topic_spec("/markers", "visualization_msgs/msg/ImageMarker"))
+    js = writer.add_topic(topic_spec(f"{namespace}/joint_states", "sensor_msgs/msg/JointState"))
+    mk = writer.add_topic(topic_spec(f"{namespace}/markers", "visualization_msgs/msg/ImageMarker"))
     t0 = 100 * SEC
     joints, markers = [], []
     for k in range(frames):
@@ -216,6 +218,20 @@ def test_too_few_frames_is_a_clear_error(tmp_path):
     write_bag(tmp_path / "short", 5)
     with pytest.raises(Stage2Error, match="only 5 camera frames saw both markers"):
         learn_stage2(tmp_path / "short", tmp_path / "out", epochs=5, hidden=4)
+
+
+def test_a_namespaced_bag_is_read_in_its_namespace(tmp_path):
+    from bhr_learning.datasets import DatasetError
+    from bhr_learning.learner_cli import options_from, parser
+
+    write_bag(tmp_path / "bhr2", 5, namespace="/bhr2")
+    with pytest.raises(DatasetError, match="/joint_states"):
+        learn_stage2(tmp_path / "bhr2", tmp_path / "out", epochs=5, hidden=4)
+    # In its namespace the topics are found (and the 5 frames are too few, as at the root).
+    with pytest.raises(Stage2Error, match="only 5 camera frames saw both markers"):
+        learn_stage2(tmp_path / "bhr2", tmp_path / "out", epochs=5, hidden=4, namespace="/bhr2")
+    args = parser().parse_args(["stage2", "--bag", "b", "--out", "o", "--namespace", "/bhr2"])
+    assert options_from(args).namespace == "/bhr2"
 
 
 def test_reprojection_errors_by_hand():

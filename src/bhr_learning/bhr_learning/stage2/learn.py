@@ -240,6 +240,7 @@ def learn_stage2(
     joint_names: Sequence[str] | None = None,
     alignment: Alignment = DEFAULT_ALIGNMENT,
     inverse: str = "direct",
+    namespace: str = "/",
 ) -> dict[str, Any]:
     """Learn stage 2 from an exploration bag; write the models, figures and limit points into ``out_dir``.
 
@@ -262,6 +263,8 @@ def learn_stage2(
     inverse : str
         How the inverse is fitted (:func:`bhr_learning.stage2.ponnet.fit_both`): ``"direct"`` (the study) or
         ``"distal"`` (through the forward model).
+    namespace : str
+        Namespace of the robot's topics in the bag (``/bhr2`` for ``/bhr2/joint_states``, ``/bhr2/markers``).
 
     Returns
     -------
@@ -283,7 +286,7 @@ def learn_stage2(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    dataset = exploration_dataset(bag, joint_names=joint_names, alignment=alignment)
+    dataset = exploration_dataset(bag, joint_names=joint_names, alignment=alignment, namespace=namespace)
     # Columns: the joints, their efforts, then the six marker features.
     names = list(dataset.columns[: (len(dataset.columns) - len(ponnet.FEATURES)) // 2])
     if len(dataset) < MIN_SAMPLES:
