@@ -9,7 +9,16 @@ import time
 
 import pytest
 
-from bhr_ws.graph import DomainLease, GraphError, MessageCollector, NodeGraph, _param_literal, ros_environment
+from bhr_ws.graph import (
+    DomainLease,
+    GraphError,
+    MessageCollector,
+    NodeGraph,
+    _param_literal,
+    normalise_namespace,
+    resolve_name,
+    ros_environment,
+)
 
 
 def test_leases_are_exclusive_and_in_the_linux_range():
@@ -49,6 +58,40 @@ def test_parameter_literals():
     assert _param_literal("") == "''"
     assert _param_literal("123") == "'123'"  # stays a string, not an integer
     assert _param_literal("/dev/ttyUSB0") == "/dev/ttyUSB0"
+
+
+def test_namespaces_and_names():
+    assert normalise_namespace("bhr2") == "/bhr2"
+    assert normalise_namespace("/bhr2/") == "/bhr2"
+    assert normalise_namespace("/lab/bhr_2") == "/lab/bhr_2"
+    assert normalise_namespace("") == "/"
+    for bad in ("2bhr", "/a//b", "bhr-2", "bhr 2"):
+        with pytest.raises(ValueError, match="is not a ROS namespace"):
+            normalise_namespace(bad)
+    assert resolve_name("joint_states", "/bhr2") == "/bhr2/joint_states"
+    assert resolve_name("camera/image_raw", "bhr2") == "/bhr2/camera/image_raw"
+    assert resolve_name("joint_states") == "/joint_states"
+    assert resolve_name("/clock", "/bhr2") == "/clock"
+    with pytest.raises(ValueError, match="private name"):
+        resolve_name("~/progress", "/bhr2")
+
+
+def test_a_namespaced_child_gets_the_namespace_and_its_own_logs(tmp_path, monkeypatch):
+    graph = NodeGraph(tmp_path)
+    try:
+        script = tmp_path / "args"
+        script.write_text(f"#!{sys.executable}\nimport sys\nprint(' '.join(sys.argv[1:]), flush=True)\n")
+        script.chmod(0o755)
+        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
+        root = graph.start("camera")
+        robot = graph.start("camera", namespace="bhr2")
+        assert root.wait_for_output("--ros-args", timeout=10).split() == ["--ros-args"]
+        assert robot.wait_for_output("__ns", timeout=10).split() == ["--ros-args", "-r", "__ns:=/bhr2"]
+        assert (root.name, robot.name) == ("camera", "bhr2_camera")
+        with pytest.raises(ValueError, match="not a ROS namespace"):
+            graph.start("camera", namespace="bhr-3")
+    finally:
+        graph.close()
 
 
 def test_a_child_that_ignores_sigint_is_killed(tmp_path, monkeypatch):

@@ -79,6 +79,7 @@ def test_a_late_subscriber_still_gets_the_latched_milestones():
     lease = DomainLease()
     probe = Probe(lease.domain_id, name="progress_test")
     try:
+        assert progress_topic("babbler", "/bhr2") == "/bhr2/babbler/progress"
         topic = progress_topic("babbler_study")
         assert topic == "/babbler_study/progress"
         publisher = probe.node.create_publisher(String, topic, PROGRESS_QOS)
