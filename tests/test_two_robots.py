@@ -2,8 +2,8 @@
 
 Each robot is ``ax12_sim`` + ``dynamixel_driver`` + a simulated ``camera`` started by
 :func:`bhr_ws.robot.start_robot` with its own namespace; only /bhr1's simulation publishes ``/clock`` (the domain's
-one time source) and /bhr2 runs on it. A command to one robot moves that robot's joint only, and every topic of a
-namespace is published by that namespace's nodes alone.
+one time source) and /bhr2 runs on it. A command to one robot moves that robot's joint only, every topic of a
+namespace is published by that namespace's nodes alone, and a recorder in /bhr2 records robot 2 alone.
 """
 
 from __future__ import annotations
@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import Image, JointState
 
+from bhr_learning.bags import BagReader
 from bhr_ws.graph import resolve_name
+from bhr_ws.progress import wait_for_subscriptions
 from bhr_ws.robot import start_robot
 from bhr_ws.testing import needs_executables
 
-pytestmark = [pytest.mark.integration, needs_executables("ax12_sim", "dynamixel_driver", "camera")]
+pytestmark = [pytest.mark.integration, needs_executables("ax12_sim", "dynamixel_driver", "camera", "recorder")]
 
 ROBOTS = ("/bhr1", "/bhr2")
 #: Topics every namespaced robot carries (relative names, as the nodes declare them).
@@ -28,7 +30,14 @@ GLOBAL_TOPICS = {"/clock", "/rosout", "/parameter_events"}
 
 
 def position(msg: JointState, joint: str) -> float:
+    """The joint's position in ``msg``; NaN when the message leaves it out (the driver's read of it failed)."""
     return dict(zip(msg.name, msg.position, strict=True)).get(joint, math.nan)
+
+
+def readings(collector, joint: str, count: int = 3) -> list[float]:
+    """At least ``count`` readings of ``joint`` from the messages ``collector`` receives (cycles without it skipped)."""
+    got = collector.wait(count, timeout=15, predicate=lambda m: joint in m.name)
+    return [position(m, joint) for m in got]
 
 
 def test_two_robots_in_one_domain_do_not_hear_each_other(ros_graph, tmp_path):
@@ -59,23 +68,39 @@ def test_two_robots_in_one_domain_do_not_hear_each_other(ros_graph, tmp_path):
     services = {name for name, _ in probe.node.get_service_names_and_types()}
     assert {"/bhr1/ax12_sim/vanish", "/bhr2/ax12_sim/vanish"} <= services
 
+    # A recorder in /bhr2 records robot 2's joint_states (its relative name resolves in its namespace).
+    bag = tmp_path / "bhr2_bag"
+    recorder = ros_graph.start("recorder", {"output": str(bag), "topics": ["joint_states"]}, namespace="/bhr2")
+    wait_for_subscriptions(ros_graph, recorder, "recorder", ["joint_states"], 60, namespace="/bhr2")
+
     # Robot 1 bends its right elbow; robot 2, commanded nothing, holds its power-on pose.
     for ns in ROBOTS:
         states[ns].clear()
     command = probe.publisher(resolve_name("joint_commands", ROBOTS[0]), JointState)
     command.publish(JointState(name=["r_elbow"], position=[0.5]))
     states["/bhr1"].wait(1, timeout=15, predicate=lambda m: abs(position(m, "r_elbow") - 0.5) < 0.02)
-    still = states["/bhr2"].wait(3, timeout=15)
-    assert all(abs(position(m, "r_elbow")) < 0.006 for m in still), [position(m, "r_elbow") for m in still]
+    still = readings(states["/bhr2"], "r_elbow")
+    assert all(abs(p) < 0.006 for p in still), still
 
     # ... and the other way round: robot 2's left elbow moves, robot 1's stays where it was (0).
     states["/bhr1"].clear()
     other = probe.publisher(resolve_name("joint_commands", ROBOTS[1]), JointState)
     other.publish(JointState(name=["l_elbow"], position=[-0.4]))
     states["/bhr2"].wait(1, timeout=15, predicate=lambda m: abs(position(m, "l_elbow") + 0.4) < 0.02)
-    held = states["/bhr1"].wait(3, timeout=15)
-    assert all(abs(position(m, "l_elbow")) < 0.006 for m in held)
-    assert all(abs(position(m, "r_elbow") - 0.5) < 0.02 for m in held)
+    held_left, held_right = readings(states["/bhr1"], "l_elbow"), readings(states["/bhr1"], "r_elbow")
+    assert all(abs(p) < 0.006 for p in held_left), held_left
+    assert all(abs(p - 0.5) < 0.02 for p in held_right), held_right
+
+    # The recording holds robot 2 alone: its left elbow's move, never robot 1's right elbow.
+    assert recorder.stop(timeout=30) == 0
+    with BagReader(bag) as reader:
+        assert set(reader.topics) == {"/bhr2/joint_states"}
+        recorded = [msg for _, msg in reader.decoded(["/bhr2/joint_states"])]
+    right = [p for m in recorded for n, p in zip(m.name, m.position, strict=True) if n == "r_elbow"]
+    left = [p for m in recorded for n, p in zip(m.name, m.position, strict=True) if n == "l_elbow"]
+    assert right and max(abs(p) for p in right) < 0.006
+    # (Its last messages may still be on their way when the recorder stops: the move shows, not its end.)
+    assert min(left) < -0.2
 
     # Each camera renders its own robot: both views changed (each robot moved an arm), and differently.
     images_after = {}

@@ -13,9 +13,10 @@ real time, and stops it before the next:
 
 On the simulated robot the run can be any world (``--world``, :mod:`bhr_ws.worlds`): its files go into the run
 folder's ``world/``, the simulator and the camera use them, and stage 1 is scored against the world's arms.
-``run.json`` records the world and each stage's status, wall time and headline figures as it ends; the report
-(:mod:`bhr_ws.report`) is written at the end whatever happened. Ctrl-C or SIGTERM stops every child by PID.
-See docs/design.md, "The demo".
+With ``--record-images`` each stage also records the camera into ``bags/<stage bag>_images``
+(:class:`StageRecording`). ``run.json`` records the world and each stage's status, wall time and headline figures
+as it ends; the report (:mod:`bhr_ws.report`) is written at the end whatever happened. Ctrl-C or SIGTERM stops
+every child by PID. See docs/design.md, "The demo".
 """
 
 from __future__ import annotations
@@ -226,9 +227,18 @@ class StageRecording:
         return cls(recorders)
 
     def stop(self, emit: Say) -> None:
-        """Stop every recorder (each finalises its bag; see :func:`stop_recorder`), the stage's own bag last."""
-        for recorder, bag in reversed(self.recorders):
-            stop_recorder(recorder, bag, bag.name, emit)
+        """Stop every recorder (each finalises its bag; see :func:`stop_recorder`), the stage's own bag last.
+
+        An images bag that cannot be kept is a warning, not the stage's failure: the stage's own bag holds
+        everything it learns from.
+        """
+        (main, bag), *images = self.recorders
+        for recorder, images_bag in reversed(images):
+            try:
+                stop_recorder(recorder, images_bag, images_bag.name, emit)
+            except DemoError as exc:
+                emit(f"WARNING: the camera images of {bag.name} are lost: {exc}")
+        stop_recorder(main, bag, bag.name, emit)
 
 
 def stop_recorder(recorder: NodeProcess, bag: Path, what: str, emit: Say) -> None:
