@@ -89,6 +89,27 @@ def test_three_messages_read_back_by_both_readers_with_crcs(tmp_path):
     assert report.complete and report.messages == 3 and report.chunks_ok == 1 and report.trailing_bytes == 0
 
 
+@pytest.mark.parametrize("compression", ["", "zstd", "lz4"])
+def test_compressed_chunks_read_back_by_both_readers(tmp_path, compression):
+    bag = write_bag(tmp_path / "bag", n=50, compression=compression, chunk_size=2048)
+    assert positions(bag) == list(range(50))
+    files = sorted(bag.glob("*.mcap"))
+    with open(files[0], "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert len(summary.chunk_indexes) > 1
+    assert {c.compression for c in summary.chunk_indexes} == {compression}
+    with open(files[0], "rb") as stream:
+        assert sum(1 for _ in make_reader(stream).iter_messages()) == 50
+    # The compression lives inside the MCAP file; rosbag2's file-level compression stays off.
+    assert yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]["compression_mode"] == ""
+
+
+def test_an_unknown_compression_names_the_valid_ones(tmp_path):
+    with pytest.raises(ValueError, match="expected one of '', 'zstd', 'lz4'"):
+        BagWriter(tmp_path / "bag", compression="gzip")
+    assert not (tmp_path / "bag").exists()
+
+
 def test_chunks_close_by_size_and_by_age(tmp_path):
     w = McapWriter(tmp_path / "c.mcap", chunk_size=300, chunk_period_s=1.0)
     cid = w.add_channel("/x", w.add_schema("std_msgs/msg/String", "ros2msg", b"string data"))

@@ -26,6 +26,7 @@ from typing import Any
 import yaml
 
 from bhr_learning.bags.common import BagError, TopicSpec, qos_dicts, qos_text
+from bhr_learning.bags.mcap_records import compressor
 from bhr_learning.bags.mcap_writer import McapWriter
 
 __all__ = ["METADATA_VERSION", "BagSummary", "BagWriter", "FileStats", "ThreadedBagWriter", "metadata_yaml"]
@@ -100,6 +101,7 @@ class BagWriter:
             raise BagError(f"{self.path}: exists already and is not an empty directory; not overwriting")
         if split_size < 0 or split_duration_ns < 0:
             raise BagError(f"{self.path}: split size and duration must be >= 0")
+        compressor(compression)  # an unknown name raises ValueError listing the valid ones, before anything exists
         self.path.mkdir(parents=True, exist_ok=True)
         self.chunk_size = chunk_size
         self.chunk_period_s = chunk_period_s
