@@ -34,6 +34,35 @@ def test_the_flag_is_off_unless_given():
     assert parser.parse_args(["demo", "--record-images"]).record_images is True
 
 
+def test_stage3_records_the_camera_beside_its_bag(tmp_path, monkeypatch):
+    """``bhr_ws.imitate.start_robot`` with ``images_bag``: a second recorder of the camera and the stage's topics."""
+    from bhr_ws import imitate
+
+    started = []
+
+    class Graph:
+        def __init__(self) -> None:
+            self.children: list = []
+
+        def start(self, executable, params=None, name=None, node_name=None, **_):
+            started.append((executable, params, node_name))
+
+    monkeypatch.setattr(imitate, "start_driver_and_camera", lambda graph, **_: {"use_sim_time": True})
+    stale = tmp_path / "imitation_images"
+    stale.mkdir()  # a repeated stage 3 records afresh
+    imitate.start_robot(Graph(), bag=tmp_path / "imitation", images_bag=stale)
+    recorders = {node: params for exe, params, node in started if exe == "recorder"}
+    stage = ["joint_states", "joint_commands", "markers", "imitation/motion"]
+    assert recorders[None]["topics"] == stage and "compression" not in recorders[None]
+    images = recorders["recorder_images"]
+    assert images["topics"] == ["camera/image_raw", *stage]
+    assert (images["output"], images["compression"], images["use_sim_time"]) == (str(stale), "lz4", True)
+    assert not stale.exists()
+    started.clear()
+    imitate.start_robot(Graph(), bag=tmp_path / "imitation")
+    assert [node for exe, _, node in started if exe == "recorder"] == [None]
+
+
 def chunk_compressions(bag: Path) -> set[str]:
     compressions = set()
     for file in sorted(bag.glob("*.mcap")):
