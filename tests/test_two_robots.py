@@ -122,6 +122,9 @@ def test_two_robots_in_one_domain_do_not_hear_each_other(ros_graph, tmp_path):
         assert not np.array_equal(before, after), f"{ns}'s camera did not see its arm move"
     assert not np.array_equal(pixels["/bhr1"][1], pixels["/bhr2"][1])
     ros_graph.check_alive()
+    # One /clock in the domain: the simulation that publishes it found no other (it looks every 2 s).
+    sims = {c.name: c for c in ros_graph.children}
+    assert "publish_clock:=false" not in sims["bhr1_ax12_sim"].stderr()
 
 
 def test_a_second_clock_in_the_domain_is_reported(ros_graph, tmp_path):
