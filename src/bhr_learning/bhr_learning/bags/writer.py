@@ -29,6 +29,7 @@ import yaml
 
 from bhr_learning.bags.bag_record import RECORD_NAME, ROS_DISTRO, record_items
 from bhr_learning.bags.common import BagError, TopicSpec, qos_dicts, qos_text
+from bhr_learning.bags.mcap_records import compressor
 from bhr_learning.bags.mcap_writer import McapWriter
 
 __all__ = [
@@ -80,6 +81,10 @@ class BagWriter:
         MCAP chunk size in bytes: the most a crash can lose, besides ``chunk_period_s``.
     chunk_period_s : float
         A chunk is written once it is this old even if not full (0 = only when full).
+    compression : str
+        MCAP chunk compression: ``""`` (none), ``"zstd"`` or ``"lz4"``. Inside the MCAP files, so readers
+        (rosbag2's MCAP storage, Foxglove, ours) decompress as they read; ``metadata.yaml`` keeps no file-level
+        compression.
     split_size : int
         Start a new ``.mcap`` file once the current one holds this many bytes (0 = never).
     split_duration_ns : int
@@ -96,6 +101,7 @@ class BagWriter:
         *,
         chunk_size: int = 1 << 20,
         chunk_period_s: float = 0.5,
+        compression: str = "",
         split_size: int = 0,
         split_duration_ns: int = 0,
         fsync: bool = False,
@@ -106,9 +112,11 @@ class BagWriter:
             raise BagError(f"{self.path}: exists already and is not an empty directory; not overwriting")
         if split_size < 0 or split_duration_ns < 0:
             raise BagError(f"{self.path}: split size and duration must be >= 0")
+        compressor(compression)  # an unknown name raises ValueError listing the valid ones, before anything exists
         self.path.mkdir(parents=True, exist_ok=True)
         self.chunk_size = chunk_size
         self.chunk_period_s = chunk_period_s
+        self.compression = compression
         self.split_size = split_size
         self.split_duration_ns = split_duration_ns
         self.fsync = fsync
@@ -134,6 +142,7 @@ class BagWriter:
             library="bhr_learning (rosbag2 metadata v9)",
             chunk_size=self.chunk_size,
             chunk_period_s=self.chunk_period_s,
+            compression=self.compression,
             fsync=self.fsync,
         )
         self._schema_ids = {}
