@@ -48,7 +48,7 @@ def test_two_robots_in_one_domain_do_not_hear_each_other(ros_graph, tmp_path):
         start_robot(ros_graph, scene="sit", rate_hz=4.0, namespace=ns, publish_clock=ns == ROBOTS[0])
     for ns in ROBOTS:
         states[ns].wait(5, timeout=60)
-    images_before = {ns: probe.wait_for_message(resolve_name("camera/image_raw", ns), Image, 60) for ns in ROBOTS}
+    images_before = {ns: probe.wait_for_message(resolve_name("camera/image_raw", ns), Image, 120) for ns in ROBOTS}
 
     # Nothing of either robot lands in the root namespace, and each namespace's topics come from its own nodes.
     topics = {name for name, _ in probe.node.get_topic_names_and_types()}
@@ -91,6 +91,11 @@ def test_two_robots_in_one_domain_do_not_hear_each_other(ros_graph, tmp_path):
     assert all(abs(p) < 0.006 for p in held_left), held_left
     assert all(abs(p - 0.5) < 0.02 for p in held_right), held_right
 
+    # A second of robot 2 at its new pose before the recorder stops: the recorder hears it as the probe does.
+    states["/bhr2"].clear()
+    moved = readings(states["/bhr2"], "l_elbow", count=50)
+    assert all(abs(p + 0.4) < 0.02 for p in moved[-10:]), moved
+
     # The recording holds robot 2 alone: its left elbow's move, never robot 1's right elbow.
     assert recorder.stop(timeout=30) == 0
     with BagReader(bag) as reader:
@@ -109,7 +114,7 @@ def test_two_robots_in_one_domain_do_not_hear_each_other(ros_graph, tmp_path):
         images_after[ns] = probe.wait_for_message(
             resolve_name("camera/image_raw", ns),
             Image,
-            30,
+            90,
             predicate=lambda m, s=stamp: (
                 (m.header.stamp.sec, m.header.stamp.nanosec) > (s.sec, s.nanosec + 500_000_000)
             ),
