@@ -8,8 +8,15 @@ PACKAGES := src/bhr_driver src/bhr_perception src/bhr_learning src/bhr_imitation
 SETUP_INPUTS := bhr_ws/requirements.txt bhr_ws/constraints.txt $(foreach p,$(PACKAGES),$(p)/setup.py) \
 	$(wildcard src/*/package.xml src/*/setup.cfg)
 PYTEST_ARGS ?=
+# Data and test tools kept next to the repository, not in it (the tests find ../shared/data the same way).
+SHARED ?= $(abspath $(CURDIR)/../shared)
+VENDOR ?= $(SHARED)/vendor
+VENDOR_BUILD := bhr_ws/build/vendor
+ROS2CLI_STAMP := $(VENV)/.bhr-ros2cli-stamp
+ROS2CLI_ARCHIVES := $(VENDOR)/ros2cli-jazzy.tar.gz $(VENDOR)/rosidl_runtime_py-jazzy.tar.gz
+ROS2CLI_PACKAGES := ros2cli ros2pkg ros2run ros2node ros2topic ros2service ros2param ros2interface
 
-.PHONY: setup test lint demo bench colcon clean
+.PHONY: setup test lint demo bench colcon ros2cli clean
 
 setup: $(STAMP)
 
@@ -26,7 +33,7 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-test: lint
+test: lint ros2cli
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 demo: setup
@@ -39,6 +46,27 @@ bench: setup
 colcon: setup
 	COLCON_LOG_PATH=bhr_ws/log $(BIN)/colcon build --base-paths src \
 		--build-base bhr_ws/build --install-base bhr_ws/install
+
+# The ROS 2 Jazzy command line (`ros2 run/node/topic/param/service/interface`) for the tests that drive the
+# packages as a ROS user does. A test tool on no package registry: installed from the sources in $(VENDOR)
+# when that folder is there (tests/test_ros2cli.py skips without it).
+ifneq ($(wildcard $(ROS2CLI_ARCHIVES)),)
+ros2cli: $(ROS2CLI_STAMP)
+else
+ros2cli:
+	@echo "ros2cli: no vendored ROS 2 command line in $(VENDOR) (set VENDOR=DIR); the ros2 CLI tests will skip"
+endif
+
+$(ROS2CLI_STAMP): $(ROS2CLI_ARCHIVES) bhr_ws/requirements-ros2cli.txt | $(STAMP)
+	rm -rf $(VENDOR_BUILD)
+	mkdir -p $(VENDOR_BUILD)
+	$(foreach a,$(ROS2CLI_ARCHIVES),tar -xzf $(a) -C $(VENDOR_BUILD) &&) true
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check \
+		-r bhr_ws/requirements-ros2cli.txt -c bhr_ws/constraints.txt
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
+		./$(VENDOR_BUILD)/rosidl_runtime_py $(foreach p,$(ROS2CLI_PACKAGES),./$(VENDOR_BUILD)/ros2cli/$(p))
+	@touch $(ROS2CLI_STAMP)
+	@echo "ros2 command line ready: $(BIN)/ros2"
 
 clean:
 	rm -rf bhr_ws/build bhr_ws/install bhr_ws/log .pytest_cache

@@ -4,12 +4,16 @@
 discovery and a log folder under the test's tmp_path; children are stopped by PID at the end and, when
 the test failed, their stdout/stderr are attached to the report. ``shared_data`` locates the real data
 folder next to the repository and skips with a clear message when it is absent. ``stage2_run`` is a run folder
-with quick stage-2 outputs (:func:`write_quick_stage2`), for what stage 3 needs to start.
+with quick stage-2 outputs (:func:`write_quick_stage2`), for what stage 3 needs to start. ``colcon_install`` is the
+packages built once per session into the ``ros2 run`` layout, and :func:`sourced_environment` the environment that
+sourcing its ``setup.sh`` gives.
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +73,54 @@ def shared_data() -> Path:
         if candidate.is_dir():
             return candidate
     pytest.skip(f"real test data not found (looked in {', '.join(map(str, candidates))})")
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory) -> Path:
+    """The four packages built by colcon (from the venv) into ``<tmp>/install``, once per session."""
+    base = tmp_path_factory.mktemp("colcon")
+    colcon = Path(sys.executable).parent / "colcon"
+    env = dict(os.environ, COLCON_LOG_PATH=str(base / "log"))
+    result = subprocess.run(
+        [
+            str(colcon),
+            "build",
+            "--base-paths",
+            str(REPO_ROOT / "src"),
+            "--build-base",
+            str(base / "build"),
+            "--install-base",
+            str(base / "install"),
+        ],
+        cwd=base,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, f"colcon build failed:\n{result.stdout[-4000:]}\n{result.stderr[-4000:]}"
+    return base / "install"
+
+
+def sourced_environment(install_base: Path, base: dict[str, str]) -> dict[str, str]:
+    """``base`` as ``. <install_base>/setup.sh`` leaves it, for the ROS 2 command line.
+
+    colcon's own script sets AMENT_PREFIX_PATH, PYTHONPATH and COLCON_PREFIX_PATH from each package's hooks; the
+    ROS 2 wheels keep their ament index under the venv's prefix, so that goes on AMENT_PREFIX_PATH last (without it
+    ``ros2 interface show sensor_msgs/msg/JointState`` finds no package), and the venv's bin (``ros2``) on PATH.
+    """
+    result = subprocess.run(
+        ["sh", "-c", '. "$0/setup.sh" && env -0', str(install_base)],
+        env=base,
+        capture_output=True,
+        timeout=60,
+        check=True,
+    )
+    env = dict(line.split("=", 1) for line in result.stdout.decode().split("\0") if "=" in line)
+    prefixes = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join([*prefixes, sys.prefix])
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    return env
 
 
 def write_quick_stage2(run: Path, rows: int = 400, epochs: int = 300, seed: int = 0) -> None:
