@@ -101,7 +101,7 @@ class Cli:
     env: dict[str, str]
     work_dir: Path
 
-    def _popen(self, args: tuple[str, ...], stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> subprocess.Popen:
+    def popen(self, args: tuple[str, ...], stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> subprocess.Popen:
         return subprocess.Popen(
             [str(ROS2), *args],
             env=self.env,
@@ -112,7 +112,7 @@ class Cli:
             start_new_session=True,
         )
 
-    def _finish(self, popen: subprocess.Popen, timeout: float) -> tuple[int | None, str, str]:
+    def finish(self, popen: subprocess.Popen, timeout: float) -> tuple[int | None, str, str]:
         """Exit status (None past ``timeout``: the group is killed), stdout, stderr."""
         try:
             out, err = popen.communicate(timeout=timeout)
@@ -124,7 +124,7 @@ class Cli:
 
     def run(self, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
         """``ros2 ARGS`` to its end; past ``timeout`` its process group is killed and the test fails."""
-        status, out, err = self._finish(self._popen(args), timeout)
+        status, out, err = self.finish(self.popen(args), timeout)
         if status is None:
             pytest.fail(f"`ros2 {' '.join(args)}` still running after {timeout:.0f} s:\n{out[-2000:]}\n{err[-2000:]}")
         return subprocess.CompletedProcess(args, status, out, err)
@@ -138,7 +138,7 @@ class Cli:
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
-            status, out, err = self._finish(self._popen(args), max(1.0, min(attempt_s, left)))
+            status, out, err = self.finish(self.popen(args), max(1.0, min(attempt_s, left)))
             result = subprocess.CompletedProcess(args, status, out, err)
             if status is not None and ok(result):
                 return result
@@ -152,7 +152,7 @@ class Cli:
         """``ros2 ARGS`` left running, its output in ``<work_dir>/<label>.std{out,err}.log``."""
         stdout_path, stderr_path = self.work_dir / f"{label}.stdout.log", self.work_dir / f"{label}.stderr.log"
         with open(stdout_path, "wb") as out, open(stderr_path, "wb") as err:
-            popen = self._popen(args, stdout=out, stderr=err)
+            popen = self.popen(args, stdout=out, stderr=err)
         return Ros2Process(label, popen, stdout_path, stderr_path)
 
 
@@ -204,12 +204,32 @@ def test_ros2_interface_shows_joint_state(cli):
     assert expected | {"float64[] effort"} <= fields, result.stdout
 
 
-@pytest.mark.parametrize(("package", "exe"), EXECUTABLES, ids=[exe for _, exe in EXECUTABLES])
-def test_ros2_run_help(cli, package, exe):
+@pytest.fixture(scope="module")
+def help_results(cli) -> dict[str, tuple[int | None, str, str]]:
+    """``ros2 run <pkg> <exe> --help`` for every executable, all at once: exit status (None: still running after
+    the deadline, then killed), stdout, and stdout + stderr."""
+    running = {exe: cli.start(f"help_{exe}", "run", package, exe, "--help") for package, exe in EXECUTABLES}
+    deadline = time.monotonic() + 30.0
+    results = {}
+    try:
+        for exe, process in running.items():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                process.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+            results[exe] = (process.popen.poll(), process.stdout_path.read_text(errors="replace"), process.output())
+    finally:
+        for process in running.values():
+            process.kill()
+    return results
+
+
+@pytest.mark.parametrize("exe", [exe for _, exe in EXECUTABLES])
+def test_ros2_run_help(help_results, exe):
     """``--help`` prints the usage and exits 0, without starting a node."""
-    result = cli.run("run", package, exe, "--help", timeout=20.0)
-    assert result.returncode == 0, f"exit {result.returncode}:\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}"
-    assert "usage:" in result.stdout, result.stdout
+    status, out, both = help_results[exe]
+    output = both[-3000:]
+    assert status is not None, f"still running after 30 s (a node started?):\n{output}"
+    assert status == 0, f"exit {status}:\n{output}"
+    assert "usage:" in out, output
 
 
 # Parameters each node needs to start alone here (no hardware, nothing else in its namespace); the explorer and the
@@ -331,12 +351,20 @@ def test_topic_hz_is_the_drivers_rate(cli, robot):
 
 
 def test_topic_echo_once_prints_every_joint(cli, robot):
-    result = cli.run(
-        "topic", "echo", "--once", "--no-daemon", "/joint_states", "sensor_msgs/msg/JointState", timeout=60
+    """One message printed as YAML; a cycle whose read of a servo failed leaves that joint out, so until one has all."""
+
+    def echoed_names(result) -> list[str]:
+        return re.findall(r"^- (\w+)$", result.stdout.split("position:")[0], flags=re.MULTILINE)
+
+    def complete(result) -> bool:
+        names = echoed_names(result)
+        assert result.returncode == 0 and set(names) <= set(JOINTS), result.stdout + result.stderr
+        return set(names) == set(JOINTS)
+
+    result = cli.until(
+        "topic", "echo", "--once", "--no-daemon", "/joint_states", "sensor_msgs/msg/JointState", ok=complete
     )
-    assert result.returncode == 0, result.stderr
-    names = re.findall(r"^- (\w+)$", result.stdout.split("position:")[0], flags=re.MULTILINE)
-    assert set(names) == set(JOINTS), result.stdout
+    assert "header:" in result.stdout and "effort:" in result.stdout, result.stdout
 
 
 def test_topic_pub_moves_a_joint(cli, graph, robot):
