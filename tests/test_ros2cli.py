@@ -136,16 +136,21 @@ class Cli:
         the first response of a new client/service pair.
         """
         deadline = time.monotonic() + timeout
+        attempts = []
         while True:
-            left = deadline - time.monotonic()
-            status, out, err = self.finish(self.popen(args), max(1.0, min(attempt_s, left)))
+            began = time.monotonic()
+            status, out, err = self.finish(self.popen(args), max(1.0, min(attempt_s, deadline - began)))
+            attempts.append(f"{time.monotonic() - began:.1f} s, status {status}")
             result = subprocess.CompletedProcess(args, status, out, err)
             if status is not None and ok(result):
                 return result
             if time.monotonic() >= deadline:
                 pytest.fail(
-                    f"`ros2 {' '.join(args)}` never gave the expected answer; last:\n{out[-2000:]}\n{err[-2000:]}"
+                    f"`ros2 {' '.join(args)}` never gave the expected answer in {len(attempts)} attempts "
+                    f"({'; '.join(attempts)}); last:\n{out[-2000:]}\n{err[-2000:]}"
                 )
+            with open(self.work_dir / "retries.log", "a") as log:
+                log.write(f"ros2 {' '.join(args)}: {attempts[-1]}: {out[-300:]!r} {err[-300:]!r}\n")
             time.sleep(0.5)
 
     def start(self, label: str, *args: str) -> Ros2Process:
@@ -164,17 +169,20 @@ def run_args(package: str, exe: str, params: dict[str, object], ros_args: tuple[
 
 
 def node_list(cli: Cli, expected: set[str], timeout: float = 120.0) -> set[str]:
-    """``ros2 node list`` once it shows every node of ``expected``."""
-    result = cli.until(
-        "node",
-        "list",
-        "--no-daemon",
-        "--spin-time",
-        "2",
-        ok=lambda r: r.returncode == 0 and expected <= set(r.stdout.split()),
-        timeout=timeout,
-    )
-    return set(result.stdout.split())
+    """Every node ``ros2 node list`` showed until it had shown each of ``expected``.
+
+    One listing is what a fresh command-line node discovered in its spin time: with ten nodes up, a 2-s listing
+    often misses one or two (a different one each time), so the listings are repeated and their union counts.
+    """
+    seen: set[str] = set()
+
+    def shows_all(result) -> bool:
+        if result.returncode == 0:
+            seen.update(result.stdout.split())
+        return expected <= seen
+
+    cli.until("node", "list", "--no-daemon", "--spin-time", "2", ok=shows_all, timeout=timeout)
+    return seen
 
 
 @pytest.fixture(scope="module")
