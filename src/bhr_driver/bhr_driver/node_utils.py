@@ -382,14 +382,16 @@ def run_node(
     # SIGINT and SIGTERM are handled here, in the main thread, between callbacks: the first one ends the spin
     # loop below and the node shuts down in order (executor, cleanup, node, context). rclpy's own handlers are
     # off, because they shut every context down from a thread of their own, under whatever the main thread is
-    # doing at that instant (taking a message, say). A second signal raises KeyboardInterrupt at once, for a
-    # callback that does not return; when that lands inside a C++ call, pybind11 turns it into a RuntimeError
-    # ("Unable to convert call argument"), which after a signal is the interrupt, not a fault.
+    # doing at that instant (taking a message, say). While the node is still being built (a long start-up), and
+    # for a second signal (a callback that does not return), the signal raises KeyboardInterrupt at once; when
+    # that lands inside a C++ call, pybind11 turns it into a RuntimeError ("Unable to convert call argument"),
+    # which after a signal is the interrupt, not a fault.
     signalled: list[int] = []
+    spinning = False
 
     def interrupt(signum: int, _frame: object) -> None:
         signalled.append(signum)
-        if len(signalled) > 1:
+        if not spinning or len(signalled) > 1:
             raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
@@ -401,6 +403,7 @@ def run_node(
     try:
         node = factory()
         executor.add_node(node)
+        spinning = True
         # Polled, so that a signal is seen within SIGNAL_POLL_S even when no message wakes the executor.
         while not signalled and node.context.ok():
             executor.spin_once(timeout_sec=SIGNAL_POLL_S)

@@ -61,8 +61,8 @@ def test_a_runtime_error_without_a_signal_still_fails(node_env):
     assert result.returncode != 0 and "RuntimeError" in result.stderr
 
 
-# A node with nothing to wake its executor: no timer, no subscription. The cleanup reports whether the context
-# was still up, i.e. whether the shutdown happened in order in the main thread rather than under it.
+# A node with nothing to wake its executor once it spins: no timer left, no subscription. The cleanup reports
+# whether the context was still up, i.e. whether the shutdown happened in order in the main thread, not under it.
 QUIET = textwrap.dedent(
     """
     import sys
@@ -72,6 +72,10 @@ QUIET = textwrap.dedent(
     class Quiet(Node):
         def __init__(self):
             super().__init__("quiet")
+            self.timer = self.create_timer(0.01, self.once)
+
+        def once(self):
+            self.timer.cancel()  # from now on nothing wakes the executor
             print("ready", flush=True)
 
     run_node(Quiet, cleanup=lambda node: print(f"cleanup, context ok: {node.context.ok()}", flush=True))
@@ -96,6 +100,24 @@ STUCK = textwrap.dedent(
                 time.sleep(0.01)
 
     run_node(Stuck, cleanup=lambda node: print("cleaned up", flush=True))
+    """
+)
+
+
+# A node that takes long to build (a learner loading its models, say): a signal then interrupts the start-up.
+SLOW_START = textwrap.dedent(
+    """
+    import time
+    from rclpy.node import Node
+    from bhr_driver.node_utils import run_node
+
+    class Slow(Node):
+        def __init__(self):
+            super().__init__("slow")
+            print("building", flush=True)
+            time.sleep(600)
+
+    run_node(Slow)
     """
 )
 
@@ -126,3 +148,11 @@ def test_a_second_signal_interrupts_a_callback_that_does_not_return(node_env):
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err.decode()
     assert "cleaned up" in out.decode() and "Traceback" not in err.decode()
+
+
+def test_a_signal_interrupts_a_node_that_is_still_being_built(node_env):
+    proc = _start(SLOW_START, "building", node_env)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)  # not the constructor's 600 s
+    assert proc.returncode == 0, err.decode()
+    assert "Traceback" not in err.decode()
