@@ -212,9 +212,11 @@ class _FakeGraph:
     def __init__(self, work_dir: Path) -> None:
         self.work_dir = work_dir
         self.started: dict[str, dict] = {}
+        self.namespaces: dict[str, str] = {}
 
-    def start(self, executable: str, params: dict):
+    def start(self, executable: str, params: dict, namespace: str = "/"):
         self.started[executable] = params
+        self.namespaces[executable] = namespace
         if executable == "ax12_sim":
             Path(params["port_file"]).write_text("/dev/pts/99\n")
         return type("Child", (), {"alive": lambda self: True, "name": executable})()
@@ -235,6 +237,7 @@ def test_start_robot_gives_the_world_to_the_simulator_and_the_camera_only(tmp_pa
     # The belief (config/robot.yaml): no robot description or world file reaches the driver.
     assert set(graph.started["dynamixel_driver"]) == {"port", "use_sim_time", "reply_margin_s", "startup_ping_attempts"}
     assert load_world(folder / worlds.WORLD_FILE).sim == world.sim
+    assert set(graph.namespaces.values()) == {"/"}
     plain = _FakeGraph(tmp_path / "plain")
     (tmp_path / "plain").mkdir()
     start_robot(plain, scene="crawl")
