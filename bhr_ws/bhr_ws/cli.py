@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
@@ -30,8 +31,12 @@ from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bags.cli import add_bag_parser
 from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser
-from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder
+from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder, run_folder_problem
 from bhr_ws.worlds import WORLD_FILE, WorldError, load_world, parse_worlds
+
+#: The fastest simulated time the demo accepts (sim seconds per wall second); beyond it a 2-core machine's
+#: camera and driver fall far behind and the stages fail late (docs/findings.md, the demo).
+MAX_RTF = 8.0
 
 
 def _stage(text: str) -> int:
@@ -44,13 +49,29 @@ def _stage(text: str) -> int:
     return stage
 
 
+def _number_in(low: float, high: float, kind: type = float) -> Callable[[str], float]:
+    """An argparse type: a ``kind`` number within [low, high] (NaN and infinities refused)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not low <= value <= high:
+            shown = f"{low}-{high}" if kind is int else f"{low:g}-{high:g}"
+            raise argparse.ArgumentTypeError(f"expected a value within {shown}, got {text}")
+        return value
+
+    return parse
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """Run the study (or one stage of it) through the node graph; see :mod:`bhr_ws.pipeline`."""
     # Imported here, not at the top: the pipeline brings the learners (torch), which `bhr ping` does not need.
     from bhr_ws import pipeline
 
-    if args.rtf <= 0:
-        print("bhr demo: --rtf must be positive", file=sys.stderr)
+    if args.out and (problem := run_folder_problem(args.out)) is not None:
+        print(f"bhr demo: --out {problem}", file=sys.stderr)
         return 2
     bvh = [Path(f) for f in args.bvh]
     for path in bvh:
@@ -131,6 +152,9 @@ def cmd_ping(args: argparse.Namespace) -> int:
     from bhr_driver.bus import BusError, ServoBus
     from bhr_driver.transport import SerialTransport, TransportError
 
+    if args.first > args.last:
+        print(f"bhr ping: --first {args.first} is after --last {args.last}", file=sys.stderr)
+        return 2
     url = args.port
     if url == "sim":
         from bhr_driver import sim
@@ -190,7 +214,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--robot", choices=["sim", "real"], default="sim", help="simulated robot or hardware")
     demo.add_argument("--port", default="/dev/ttyUSB0", help="with --robot real: the servo bus port")
     demo.add_argument("--camera", default="0", help="with --robot real: camera device index or path")
-    demo.add_argument("--rtf", type=float, default=2.0, help="simulated robot: sim seconds per wall second")
+    demo.add_argument(
+        "--rtf",
+        type=_number_in(0.05, MAX_RTF),
+        default=2.0,
+        help=f"simulated robot: sim seconds per wall second (0.05-{MAX_RTF:g}; 2 keeps up on 2 cores)",
+    )
     demo.add_argument(
         "--world",
         metavar="FILE|random:N",
@@ -209,10 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     ping = sub.add_parser("ping", help="scan a servo bus and list the servos that answer")
     ping.add_argument("--port", default="/dev/ttyUSB0", help="device, pyserial URL, or 'sim'")
-    ping.add_argument("--baud", type=int, default=1_000_000)
-    ping.add_argument("--first", type=int, default=0, help="first id to try")
-    ping.add_argument("--last", type=int, default=253, help="last id to try")
-    ping.add_argument("--latency", type=float, default=0.005, help="adapter latency allowance, s")
+    ping.add_argument("--baud", type=_number_in(9600, 3_000_000, int), default=1_000_000, help="9600-3000000")
+    ping.add_argument("--first", type=_number_in(0, 253, int), default=0, help="first id to try (0-253)")
+    ping.add_argument("--last", type=_number_in(0, 253, int), default=253, help="last id to try (0-253)")
+    ping.add_argument("--latency", type=_number_in(0.0, 1.0), default=0.005, help="adapter latency allowance, s (0-1)")
     ping.set_defaults(func=cmd_ping)
 
     add_bag_parser(sub)
@@ -245,7 +274,9 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     )
     stage1.add_argument("--trials", type=int, default=16, help="offline: babbling trials (default 16, as --quick)")
     stage1.add_argument("--steps", type=int, default=40, help="offline: steps per trial (default 40)")
-    stage1.add_argument("--rtf", type=float, default=2.0, help="graph: sim seconds per wall second (default 2)")
+    stage1.add_argument(
+        "--rtf", type=_number_in(0.05, MAX_RTF), default=2.0, help="graph: sim seconds per wall second (default 2)"
+    )
     stage1.set_defaults(func=cmd_evaluate)
 
 

@@ -8,6 +8,7 @@ from it. See docs/design.md, "The demo".
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -24,6 +25,7 @@ __all__ = [
     "StageRecord",
     "latest_run",
     "new_run_folder",
+    "run_folder_problem",
 ]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -34,9 +36,35 @@ RUN_FILE = "run.json"
 RUN_FILE_VERSION = 1
 
 
+def run_folder_problem(out: str | os.PathLike[str]) -> str | None:
+    """Why ``out`` cannot be a run folder (one sentence), or None: it is a folder, or can be created as one."""
+    path = Path(out)
+    if path.exists():
+        if not path.is_dir():
+            return f"{path} exists and is not a folder"
+        if not os.access(path, os.W_OK | os.X_OK):
+            return f"{path} is not writable"
+        return None
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot create {path}: {parent} is not a writable folder"
+    return None
+
+
 def new_run_folder(out: str | None) -> Path:
-    """``out``, or a new ``bhr_ws/runs/<timestamp>`` folder; created if needed."""
+    """``out``, or a new ``bhr_ws/runs/<timestamp>`` folder; created if needed.
+
+    Raises
+    ------
+    RunFileError
+        ``out`` cannot be a run folder (:func:`run_folder_problem` says why); nothing is created.
+    """
     folder = Path(out) if out else RUNS_DIR / datetime.now().strftime("%Y%m%d-%H%M%S")
+    problem = run_folder_problem(folder)
+    if problem is not None:
+        raise RunFileError(problem)
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 
 from bhr_driver import sim
 from bhr_driver.bus import BusError, ServoBus
-from bhr_driver.node_utils import DiagnosticsPublisher, LiveParameters, declare_parameters, run_node
+from bhr_driver.node_utils import DiagnosticsPublisher, LiveParameters, StartupError, declare_parameters, run_node
 from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import SimChain, SimClock, load_sim_config
@@ -67,6 +67,13 @@ class DriverParams:
     real_time_factor: float = param(1.0, SIM_ONLY + "simulated seconds per wall second", value_range=(0.01, 100.0))
     publish_clock: bool = param(False, SIM_ONLY + "publish the simulation's time on /clock")
     diagnostics_period_s: float = param(1.0, "Period of the diagnostics message", value_range=(0.1, 60.0), live=True)
+
+    def __post_init__(self) -> None:
+        if not self.port.strip():
+            raise StartupError(
+                "parameter port: empty; expected a serial device (/dev/ttyUSB0), a pyserial URL "
+                "(socket://127.0.0.1:PORT) or 'sim'"
+            )
 
     def chain_settings(self) -> ChainSettings:
         """The failure and recovery knobs of :class:`ServoChain`."""

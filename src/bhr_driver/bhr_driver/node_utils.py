@@ -228,6 +228,12 @@ def _descriptor_of(spec: ParamSpec) -> ParameterDescriptor:
 
 def _declared_value(spec: ParamSpec, param: Parameter) -> Any:
     if not (isinstance(spec.default, list) and not spec.default):
+        if param.type_ == Parameter.Type.NOT_SET:
+            # `-p name:=[]` (an empty list has no element type in ROS parameters) or an empty YAML value.
+            raise StartupError(
+                f"parameter {spec.name}: no value given (an empty list or an empty YAML value has no type in ROS "
+                f"parameters); expected a value like its default {spec.default!r}"
+            )
         return param.value
     if param.type_ == Parameter.Type.NOT_SET or (param.type_ == Parameter.Type.BYTE_ARRAY and not param.value):
         return []
@@ -396,7 +402,12 @@ def run_node(
 
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)
-    rclpy.init(args=[sys.argv[0], *argv], signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=[sys.argv[0], *argv], signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:  # rclpy's RCLError: ROS could not parse the --ros-args
+        detail = str(exc).split(", at ")[0].removeprefix("failed to initialize rcl: ")
+        print(f"{prog}: bad ROS arguments: {detail}", file=sys.stderr, flush=True)
+        sys.exit(2)
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     node = None
     failed = False

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -35,6 +37,11 @@ def _scale(text: str) -> float | str:
     return value
 
 
+#: Accepted control periods, s: a period far below the servos' (the study's 0.125 s) only multiplies samples
+#: (at 1e-9 s a minute of capture asks numpy for gigabytes).
+PERIOD_RANGE_S = (1e-3, 10.0)
+
+
 def _period(text: str) -> float:
     try:
         value = float(text)
@@ -42,7 +49,34 @@ def _period(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f"the control period must be positive, got {text}")
+    low, high = PERIOD_RANGE_S
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"the control period must be within {low:g}-{high:g} s, got {text}")
     return value
+
+
+def output_problem(path: Path) -> str | None:
+    """Why a file cannot be written at ``path`` (one sentence), or None when it can."""
+    if path.is_dir():
+        return f"{path} is a folder"
+    if path.exists() and not os.access(path, os.W_OK):
+        return f"{path} is not writable"
+    parent = path.parent
+    if not parent.is_dir():
+        return f"cannot write {path}: {parent} is not a folder"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"cannot write {path}: {parent} is not writable"
+    return None
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary name beside ``path`` and move it into place: no half-written file."""
+    partial = path.with_name(f".{path.name}.partial")
+    try:
+        partial.write_text(text)
+        partial.replace(path)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def _tilt(text: str) -> float:
@@ -104,6 +138,11 @@ def format_matrix(labels: list[str], matrix: np.ndarray) -> str:
 def cmd_dtw(args: argparse.Namespace) -> int:
     """Run ``bhr dtw``; returns the exit code (1 on a malformed or unusable file)."""
     paths = [Path(f) for f in args.files]
+    for option, value in (("--json", args.json), ("--csv", args.csv)):
+        problem = output_problem(Path(value)) if value else None
+        if problem is not None:  # said before the work, not after it
+            print(f"bhr dtw: {option} {problem}", file=sys.stderr)
+            return 1
     series = []
     try:
         for path in paths:
@@ -130,6 +169,7 @@ def cmd_dtw(args: argparse.Namespace) -> int:
         f"normalisation ({args.scope}), control period {args.period} s"
     )
     print(format_matrix(labels, matrix))
+    outputs = {}
     if args.json:
         report = {
             "labels": labels,
@@ -142,13 +182,20 @@ def cmd_dtw(args: argparse.Namespace) -> int:
             "samples": [len(s) for s in series],
             "method": args.method,
         }
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+        outputs[Path(args.json)] = json.dumps(report, indent=2) + "\n"
     if args.csv:
-        with open(args.csv, "w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(["", *labels])
-            for label, row in zip(labels, matrix, strict=True):
-                writer.writerow([label, *(f"{value:.6f}" for value in row)])
+        table = io.StringIO(newline="")
+        writer = csv.writer(table)
+        writer.writerow(["", *labels])
+        for label, row in zip(labels, matrix, strict=True):
+            writer.writerow([label, *(f"{value:.6f}" for value in row)])
+        outputs[Path(args.csv)] = table.getvalue()
+    for path, text in outputs.items():
+        try:
+            _write_whole(path, text)
+        except OSError as exc:
+            print(f"bhr dtw: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
     return 0
 
 

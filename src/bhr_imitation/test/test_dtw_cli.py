@@ -85,3 +85,25 @@ def test_bad_option_values_are_refused(demo_files):
         run(["dtw", str(demo_files[0]), "--scale", "parsec"])
     with pytest.raises(SystemExit):
         run(["dtw", str(demo_files[0]), "--view-tilt-deg", "95"])
+
+
+@pytest.mark.parametrize("period", ["1e-9", "0.0001", "nan", "inf", "100"])
+def test_implausible_periods_are_refused_before_any_work(demo_files, period, capsys):
+    with pytest.raises(SystemExit) as info:
+        run(["dtw", str(demo_files[0]), "--period", period])
+    assert info.value.code == 2
+    assert "--period" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("option", ["--json", "--csv"])
+def test_an_output_that_cannot_be_written_is_said_before_the_work(demo_files, tmp_path, option, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    for target, words in ((tmp_path, "is a folder"), (a_file / "out.json", "is not a folder")):
+        assert run(["dtw", *map(str, demo_files), option, str(target)]) == 1
+        captured = capsys.readouterr()
+        assert captured.err.startswith(f"bhr dtw: {option} ") and words in captured.err, captured.err
+        assert len(captured.err.strip().splitlines()) == 1, captured.err
+        assert captured.out == "", "refused before the matrix was computed and printed"
+        assert "Traceback" not in captured.err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"], "no partial output left behind"

@@ -31,6 +31,16 @@ class PlayError(RuntimeError):
     """Replay cannot start or was cut short; the message says why."""
 
 
+# Plausibility limits of the options: beyond them a replay would never end, never start, or spin (a /clock
+# at 1e9 Hz is a busy loop; a rate of 1e-300 overflows the wall-clock schedule).
+#: Accepted playback speed factors.
+RATE_RANGE = (1e-3, 1e3)
+#: Accepted /clock publishing rates, Hz (0 = off).
+CLOCK_HZ_RANGE = (0.1, 1000.0)
+#: Longest accepted --wait-timeout, s.
+MAX_WAIT_TIMEOUT_S = 3600.0
+
+
 @dataclass(frozen=True)
 class PlayOptions:
     """How to replay a bag.
@@ -62,12 +72,16 @@ class PlayOptions:
     qos_depth: int = 100
 
     def __post_init__(self) -> None:
-        if not self.rate > 0:
-            raise PlayError(f"--rate must be > 0, got {self.rate}")
-        if self.clock_hz < 0:
-            raise PlayError(f"--clock rate must be >= 0, got {self.clock_hz}")
+        low, high = RATE_RANGE
+        if not low <= self.rate <= high:
+            raise PlayError(f"--rate must be within {low:g}-{high:g} (a speed factor), got {self.rate}")
+        if not (self.clock_hz == 0 or CLOCK_HZ_RANGE[0] <= self.clock_hz <= CLOCK_HZ_RANGE[1]):
+            low, high = CLOCK_HZ_RANGE
+            raise PlayError(f"--clock must be 0 (off) or within {low:g}-{high:g} Hz, got {self.clock_hz}")
         if self.wait_subscribers < 0:
             raise PlayError(f"--wait-subscribers must be >= 0, got {self.wait_subscribers}")
+        if not 0 <= self.wait_timeout_s <= MAX_WAIT_TIMEOUT_S:
+            raise PlayError(f"--wait-timeout must be within 0-{MAX_WAIT_TIMEOUT_S:g} s, got {self.wait_timeout_s}")
 
 
 @dataclass
