@@ -47,6 +47,7 @@ class ScanReport:
     chunks_damaged: int = 0
     valid_bytes: int = 0
     complete: bool = False  # a data end record or footer was reached: nothing was cut off
+    data_end_at: int | None = None  # byte offset of the data end record, when the scan reached one
     problems: list[str] = field(default_factory=list)
     lost_time_range: tuple[int, int] | None = None  # message times of a partly written chunk, if readable
 
@@ -117,6 +118,8 @@ def scan_mcap(path: str | os.PathLike[str], on_message: MessageSink | None = Non
                 # The rest is the summary and footer: nothing after this point holds messages.
                 report.valid_bytes = size
                 report.complete = True
+                if op == Op.DATA_END:
+                    report.data_end_at = pos
                 break
             if op in (Op.SCHEMA, Op.CHANNEL, Op.METADATA, Op.MESSAGE, Op.CHUNK):
                 body = f.read(length)
@@ -192,3 +195,80 @@ def _scan_record(op: int, body: memoryview, report: ScanReport, on_message: Mess
         if on_message is not None:
             for item in found:
                 on_message(*item)
+
+
+#: Footer record: opcode, length 20, summary_start, summary_offset_start, summary_crc; then the closing magic.
+_FOOTER = struct.Struct("<BQQQI")
+
+
+def check_end(path: str | os.PathLike[str], report: ScanReport) -> list[str]:
+    """What is wrong with the part of a completely scanned file that holds no messages (empty: nothing).
+
+    The scan reads the data section and trusts nothing after it; a reader trusts exactly that part, so it is
+    checked here in full: the data end record's CRC of the data section, the footer's layout, where it says
+    the summary starts, the summary's records (each one's length within the summary) and the footer's CRC of
+    the summary. A CRC stored as 0 means "not computed" (the MCAP specification) and is not checked.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    problems: list[str] = []
+    tail = 9 + 20 + len(MAGIC)
+    with open(path, "rb") as f:
+        if size < len(MAGIC) + tail:
+            return ["the file is too short to hold a footer"]
+        f.seek(size - tail)
+        end = f.read(tail)
+        if end[-len(MAGIC) :] != MAGIC:
+            return ["the file does not end with the MCAP magic: the footer is missing or damaged"]
+        op, length, summary_start, offset_start, summary_crc = _FOOTER.unpack(end[: _FOOTER.size])
+        if op != Op.FOOTER or length != 20:
+            return [f"the footer record is damaged (opcode {op:#x}, length {length})"]
+        footer_at = size - tail
+        if report.data_end_at is not None:
+            f.seek(report.data_end_at)
+            head = f.read(9 + 4)
+            d_op, d_len = RECORD_HEAD.unpack(head[:9])
+            if d_op != Op.DATA_END or d_len != 4:
+                problems.append(f"the data end record at byte {report.data_end_at} is damaged")
+            else:
+                (data_crc,) = struct.unpack("<I", head[9:])
+                if data_crc and _crc_of(f, 0, report.data_end_at) != data_crc:
+                    problems.append("the data section's CRC does not match its bytes")
+            after_data = report.data_end_at + 9 + 4
+        else:
+            after_data = footer_at
+        if summary_start == 0:
+            if offset_start:
+                problems.append("the footer says there is no summary but gives summary offsets")
+            return problems
+        if not after_data <= summary_start <= footer_at or not summary_start <= offset_start <= footer_at:
+            problems.append(f"the footer points outside the file's summary (summary_start {summary_start})")
+            return problems
+        f.seek(summary_start)
+        summary = f.read(footer_at - summary_start)
+        pos = 0
+        while pos < len(summary):
+            if pos + 9 > len(summary):
+                problems.append(f"the summary's record at byte {summary_start + pos} is cut off")
+                break
+            r_op, r_len = RECORD_HEAD.unpack_from(summary, pos)
+            if r_op == 0 or pos + 9 + r_len > len(summary):
+                problems.append(f"the summary's record at byte {summary_start + pos} is damaged")
+                break
+            pos += 9 + r_len
+        if summary_crc and zlib.crc32(end[: _FOOTER.size - 4], zlib.crc32(summary)) != summary_crc:
+            problems.append("the summary's CRC does not match its bytes")
+    return problems
+
+
+def _crc_of(f, start: int, stop: int, block: int = 1 << 20) -> int:
+    """CRC32 of the bytes [start, stop) of the open file ``f``."""
+    f.seek(start)
+    crc, left = 0, stop - start
+    while left > 0:
+        chunk = f.read(min(block, left))
+        if not chunk:
+            break
+        crc = zlib.crc32(chunk, crc)
+        left -= len(chunk)
+    return crc

@@ -78,11 +78,15 @@ def _resolve(path: str | os.PathLike[str]) -> Path:
 
 def _read_metadata(path: Path) -> dict[str, Any]:
     try:
-        meta = yaml.safe_load((path / "metadata.yaml").read_text())
+        meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))
         info = meta["rosbag2_bagfile_information"]
         if not isinstance(info, dict) or not isinstance(info["relative_file_paths"], list):
             raise TypeError("rosbag2_bagfile_information.relative_file_paths is not a list")
         return info
+    except UnicodeDecodeError as exc:
+        raise BagError(
+            f"{path / 'metadata.yaml'}: not rosbag2 metadata (not UTF-8 text: {exc.reason} at byte {exc.start})"
+        ) from None
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise BagError(f"{path / 'metadata.yaml'}: not rosbag2 metadata ({type(exc).__name__}: {exc})") from None
 

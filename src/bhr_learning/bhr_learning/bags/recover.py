@@ -23,8 +23,8 @@ import yaml
 
 from bhr_learning.bags.bag_record import RECORD_NAME, BagRecord, BagRecordError, parse_record, record_items
 from bhr_learning.bags.common import BagError, TopicSpec, parse_qos
-from bhr_learning.bags.mcap_records import MAGIC, McapError
-from bhr_learning.bags.mcap_scan import ScanReport, scan_mcap
+from bhr_learning.bags.mcap_records import McapError
+from bhr_learning.bags.mcap_scan import ScanReport, check_end, scan_mcap
 from bhr_learning.bags.mcap_writer import McapWriter
 from bhr_learning.bags.writer import FileStats, bag_metadata, metadata_yaml
 
@@ -46,6 +46,8 @@ class FileRecovery:
     problems: list[str]
     lost_time_range: tuple[int, int] | None
     end_ns: int
+    #: Damage outside the messages (the data section's CRC, the summary, the footer), repaired by the rewrite.
+    damaged_end: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -81,6 +83,8 @@ class RecoveryReport:
                 lines.append(f"    last recovered message at {f.end_ns} ns")
             for problem in f.problems:
                 lines.append(f"    lost: {problem}")
+            for problem in f.damaged_end:
+                lines.append(f"    damaged, rebuilt: {problem}")
             if f.chunks_damaged:
                 lines.append(f"    lost: {f.chunks_damaged} damaged chunk(s) (CRC or structure)")
             if f.trailing_bytes:
@@ -141,7 +145,8 @@ def _scan_file(path: Path) -> _Found:
         raise BagError(f"{path}: {exc}") from None
     except OSError as exc:
         raise BagError(f"{path}: cannot read: {exc}") from None
-    intact = scan.complete and not scan.problems and not scan.chunks_damaged and _has_footer(path)
+    end_problems = check_end(path, scan) if scan.complete else []
+    intact = scan.complete and not scan.problems and not scan.chunks_damaged and not end_problems
     per_topic = {scan.channels[c].topic: n for c, n in counts.items() if c in scan.channels}
     orphans = sum(n for c, n in counts.items() if c not in scan.channels)
     problems = list(scan.problems)
@@ -159,6 +164,7 @@ def _scan_file(path: Path) -> _Found:
         problems,
         scan.lost_time_range,
         times[1] if counts else 0,
+        end_problems,
     )
     stats = FileStats(path.name, times[0] if counts else 0, times[1] if counts else 0, result.messages)
     return _Found(scan, counts, stats, intact, result)
@@ -243,12 +249,6 @@ def _rebuild(found: list[_Found], specs: list[TopicSpec], custom: dict[str, str]
             continue
         info = bag_metadata(specs, [totals[t.name] for t in specs], [g.stats for g in found[: i + 1]], custom)
         _rewrite_file(f, record_items(info))
-
-
-def _has_footer(path: Path) -> bool:
-    with open(path, "rb") as f:
-        f.seek(-8, os.SEEK_END)
-        return f.read(8) == MAGIC
 
 
 def recover_bag(path: str | os.PathLike[str]) -> RecoveryReport:

@@ -1,0 +1,109 @@
+"""``bhr bag recover`` checks a whole file: damage after the messages (data CRC, summary, footer) is found and
+repaired, never reported as intact; ``bhr bag info`` names a metadata.yaml that is not text.
+
+Each damaged copy is one flipped byte of a bag written here; the rebuilt file is then read by the independent
+``mcap`` library, whose message count must equal what was written.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from bhr_learning.bags import BagError, BagWriter, bag_info, recover_bag, topic_spec
+from bhr_learning.bags.mcap_records import Op
+
+MESSAGES = 500
+#: A std_msgs/String "hello" in CDR.
+HELLO = b"\0\1\0\0\6\0\0\0hello\0\0\0"
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory) -> Path:
+    bag = tmp_path_factory.mktemp("clean") / "bag"
+    writer = BagWriter(bag, compression="zstd")
+    topic = writer.add_topic(topic_spec("/chatter", "std_msgs/msg/String"))
+    for i in range(MESSAGES):
+        writer.write(topic, 1_000 + i * 1_000_000, HELLO)
+    writer.close()
+    return bag
+
+
+def damaged_copy(clean: Path, tmp_path: Path, where) -> Path:
+    """A copy of the bag with one byte of its file flipped at ``where(data)``."""
+    bag = tmp_path / "damaged"
+    shutil.copytree(clean, bag)
+    path = bag / "bag_0.mcap"
+    data = bytearray(path.read_bytes())
+    data[where(bytes(data))] ^= 0xFF
+    path.write_bytes(bytes(data))
+    return bag
+
+
+def count_with_mcap(path: Path) -> int:
+    with open(path, "rb") as f:
+        return sum(1 for _ in make_reader(f).iter_messages())
+
+
+def data_end_crc(data: bytes) -> int:
+    """Offset of the first byte of the data end record's CRC."""
+    return data.rfind(bytes([Op.DATA_END, 4, 0, 0, 0, 0, 0, 0, 0])) + 9
+
+
+CASES = [
+    ("summary byte", lambda d: len(d) - 300, "the summary's CRC does not match"),
+    ("footer's summary_start", lambda d: len(d) - 8 - 20 + 3, "the footer points outside"),
+    ("footer's summary CRC", lambda d: len(d) - 8 - 2, "the summary's CRC does not match"),
+    ("footer opcode", lambda d: len(d) - 8 - 29, "the footer record is damaged"),
+    ("data end CRC", data_end_crc, "the data section's CRC does not match"),
+]
+
+
+@pytest.mark.parametrize(("case", "where", "words"), CASES, ids=[c[0] for c in CASES])
+def test_damage_after_the_messages_is_repaired_not_called_intact(clean, tmp_path, case, where, words):
+    bag = damaged_copy(clean, tmp_path, where)
+    report = recover_bag(bag)
+    (found,) = report.files
+    assert found.rewritten and any(words in p for p in found.damaged_end), report.format()
+    assert "intact, left as it was" not in report.format()
+    assert f"damaged, rebuilt: {words}" in report.format()
+    assert report.messages == MESSAGES
+    assert count_with_mcap(bag / "bag_0.mcap") == MESSAGES
+    assert bag_info(bag).message_count == MESSAGES
+    again = recover_bag(bag)  # the rebuilt file is whole
+    assert not again.files[0].rewritten and not again.files[0].damaged_end, again.format()
+
+
+def test_a_damaged_chunk_is_lost_and_said(clean, tmp_path):
+    bag = damaged_copy(clean, tmp_path, lambda d: 1000)
+    report = recover_bag(bag)
+    assert report.files[0].chunks_damaged == 1 and report.files[0].rewritten
+    assert "lost: 1 damaged chunk(s)" in report.format()
+    assert count_with_mcap(bag / "bag_0.mcap") == report.messages < MESSAGES
+
+
+def test_an_undamaged_bag_is_left_as_it_was(clean, tmp_path):
+    bag = tmp_path / "copy"
+    shutil.copytree(clean, bag)
+    before = (bag / "bag_0.mcap").read_bytes()
+    report = recover_bag(bag)
+    assert not report.files[0].rewritten and not report.files[0].damaged_end, report.format()
+    assert (bag / "bag_0.mcap").read_bytes() == before
+
+
+def test_a_real_rosbag2_bag_is_intact(shared_data, tmp_path):
+    bag = tmp_path / "talker"
+    shutil.copytree(shared_data / "bags" / "talker", bag)
+    report = recover_bag(bag)
+    assert all(not f.rewritten and not f.damaged_end for f in report.files), report.format()
+
+
+def test_a_binary_metadata_yaml_is_one_clear_error(clean, tmp_path):
+    bag = tmp_path / "binary"
+    shutil.copytree(clean, bag)
+    (bag / "metadata.yaml").write_bytes(bytes(range(256)))
+    with pytest.raises(BagError, match=r"metadata.yaml: not rosbag2 metadata \(not UTF-8 text"):
+        bag_info(bag)
