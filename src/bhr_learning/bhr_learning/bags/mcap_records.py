@@ -152,19 +152,28 @@ def decompress(name: str, data: bytes, size: int) -> bytes:
     Raises
     ------
     McapError
-        For a compression this reader does not support.
+        For a compression this reader does not support, or compressed bytes that do not decompress to
+        ``size`` bytes (a damaged chunk: its CRC covers the uncompressed records, so damage shows here first).
     """
     if name == "":
         return data
     if name == "zstd":
         from backports import zstd
 
-        return zstd.decompress(data)
-    if name == "lz4":
+        codec, failure = zstd.decompress, zstd.ZstdError
+    elif name == "lz4":
         import lz4.frame
 
-        return lz4.frame.decompress(data)
-    raise McapError(f"unsupported chunk compression {name!r}")
+        codec, failure = lz4.frame.decompress, RuntimeError
+    else:
+        raise McapError(f"unsupported chunk compression {name!r}")
+    try:
+        out = codec(data)
+    except (failure, ValueError, EOFError) as exc:
+        raise McapError(f"{name} data does not decompress ({exc})") from None
+    if len(out) != size:
+        raise McapError(f"{name} data decompresses to {len(out)} bytes, the chunk says {size}")
+    return out
 
 
 # -- decoding ---------------------------------------------------------------------------------------

@@ -171,7 +171,7 @@ class McapWriter:
     ) -> int:
         """Write a channel record now; returns its id."""
         cid = channel_id if channel_id is not None else len(self.channels) + 1
-        if cid in self.channels or not 0 < cid < 1 << 16:
+        if cid in self.channels or not 0 <= cid < 1 << 16:  # 0 is a valid channel id (only schema id 0 is reserved)
             raise ValueError(f"channel id {cid} already used or out of range")
         if schema_id and schema_id not in self.schemas:
             raise ValueError(f"channel {topic}: unknown schema id {schema_id}")
