@@ -107,3 +107,20 @@ def test_a_binary_metadata_yaml_is_one_clear_error(clean, tmp_path):
     (bag / "metadata.yaml").write_bytes(bytes(range(256)))
     with pytest.raises(BagError, match=r"metadata.yaml: not rosbag2 metadata \(not UTF-8 text"):
         bag_info(bag)
+
+
+def test_compressed_bytes_that_do_not_decompress_are_a_damaged_chunk(tmp_path):
+    """The case the fuzz suite found: a flip inside zstd data made the decompressor raise out of recover."""
+    bag = tmp_path / "bag"
+    writer = BagWriter(bag, compression="zstd", chunk_size=2048)
+    topic = writer.add_topic(topic_spec("/chatter", "std_msgs/msg/String"))
+    for i in range(300):
+        writer.write(topic, 1_000 + i * 1_000_000, HELLO)
+    writer.close()
+    path = bag / "bag_0.mcap"
+    data = bytearray(path.read_bytes())
+    data[967] ^= 0x01
+    path.write_bytes(bytes(data))
+    report = recover_bag(bag)
+    assert report.files[0].chunks_damaged >= 1 and "does not decompress" in report.format(), report.format()
+    assert count_with_mcap(path) == report.messages < 300
