@@ -168,6 +168,17 @@ class ServoChain:
                 f"servo id {sid} ({servo.joint.name}) is in wheel mode (both angle limits 0); "
                 "set its CW/CCW angle limits for joint mode"
             )
+        joint = servo.joint
+        try:
+            ax12.goal_tick_range(joint.min, joint.max, servo.cw_limit, servo.ccw_limit, joint.offset, joint.direction)
+        except ValueError as exc:
+            # Refused before torque comes on: every command to this joint would otherwise fail.
+            raise DriverError(
+                f"servo id {sid} ({joint.name}): its software limits {math.degrees(joint.min):.1f}.."
+                f"{math.degrees(joint.max):.1f} deg (robot description) and its angle limits {servo.cw_limit}.."
+                f"{servo.ccw_limit} ticks leave no goal it may take ({exc}); fix the robot description's limits "
+                "or the servo's CW/CCW angle limits"
+            ) from None
         servo.max_torque = ax12.u16_from(retry(lambda: self.bus.read(sid, ax12.MAX_TORQUE, 2)).params)
         retry(lambda: self._read_state(servo))
         # Hold where it is: the first goal equals the present position, so torque-on never jumps.

@@ -75,6 +75,25 @@ def test_wheel_mode_servo_is_refused_at_start(tmp_path):
         fake.close()
 
 
+def test_software_limits_outside_the_servo_angle_limits_are_refused_before_torque_on(tmp_path):
+    # Joint "a" may move -0.5..0.5 rad, i.e. ticks 512 -/+ 97.7 = 414.3..609.7; the servo allows only 700..1023.
+    fake = PtyChain(tmp_path / "ttyBHR", ids=[1])
+    table = fake.responder.tables[1]
+    put_u16(table, ax12.CW_ANGLE_LIMIT, 700)
+    put_u16(table, ax12.CCW_ANGLE_LIMIT, 1023)
+    transport = SerialTransport(fake.url)
+    transport.open()
+    try:
+        with pytest.raises(
+            DriverError, match=r"servo id 1 \(a\): its software limits -28.6..28.6 deg .* 700..1023 ticks"
+        ):
+            ServoChain(ServoBus(transport), JOINTS[:1], ChainSettings()).start()
+        assert table[ax12.TORQUE_ENABLE] == 0
+    finally:
+        transport.close()
+        fake.close()
+
+
 def test_goals_on_the_wire_are_clamped_to_the_joint_limits(rig):
     chain, tables, _ = rig
     # a: 1.0 rad is past its 0.5 rad limit -> 512 + 0.5 * 195.4 = 609.7 -> 609 (the nearest tick inside).
