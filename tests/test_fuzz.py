@@ -3,7 +3,8 @@
 Each property takes a valid input, mutates it (truncation, a byte or token replaced, junk inserted, values
 pushed to extremes) and asserts the one contract of the boundary: the input is either accepted and yields
 something usable, or refused with the module's own error naming what was wrong -- never another exception.
-``BHR_FUZZ_EXAMPLES`` sets the examples per property (60 in CI; benchmarks/fuzz.py runs thousands).
+``BHR_FUZZ_EXAMPLES`` sets the examples per property (60, the same ones on every run, in CI; benchmarks/fuzz.py
+runs thousands of fresh ones).
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from bhr_ws.worlds import WorldError, world_from_overlay
 EXAMPLES = int(os.environ.get("BHR_FUZZ_EXAMPLES", "60"))
 FUZZ = settings(
     max_examples=EXAMPLES,
+    # CI's examples are the same on every run (a test passes or fails for the code, not the draw); the longer
+    # runs of benchmarks/fuzz.py draw afresh each time.
+    derandomize="BHR_FUZZ_EXAMPLES" not in os.environ,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from bhr_learning.bags import BagError, BagWriter, bag_info, recover_bag, topic_spec
+from bhr_learning.bags import BagError, BagWriter, bag_info, open_bag, recover_bag, topic_spec
 from bhr_learning.bags.mcap_records import Op
 
 MESSAGES = 500
@@ -124,3 +124,44 @@ def test_compressed_bytes_that_do_not_decompress_are_a_damaged_chunk(tmp_path):
     report = recover_bag(bag)
     assert report.files[0].chunks_damaged >= 1 and "does not decompress" in report.format(), report.format()
     assert count_with_mcap(path) == report.messages < 300
+
+
+def fuzz_bag(tmp_path: Path) -> Path:
+    """The fuzz suite's bag: 300 messages, zstd chunks of 2 kB."""
+    bag = tmp_path / "bag"
+    writer = BagWriter(bag, compression="zstd", chunk_size=2048)
+    topic = writer.add_topic(topic_spec("/chatter", "std_msgs/msg/String"))
+    for i in range(300):
+        writer.write(topic, 1_000 + i * 1_000_000, HELLO)
+    writer.close()
+    return bag
+
+
+@pytest.mark.parametrize(("at", "mask"), [(576, 0x80), (565, 0x01)], ids=["definition", "encoding"])
+def test_a_damaged_schema_record_is_rebuilt_from_the_type_the_metadata_names(tmp_path, at, mask):
+    """Cases the fuzz suite found: a schema record (no CRC of its own) damaged so the rebuilt bag did not open."""
+    bag = fuzz_bag(tmp_path)
+    path = bag / "bag_0.mcap"
+    data = bytearray(path.read_bytes())
+    data[at] ^= mask
+    path.write_bytes(bytes(data))
+    report = recover_bag(bag)
+    assert report.messages == 300 and "its definition is the type store's std_msgs/msg/String" in report.format()
+    with open_bag(bag) as reader:
+        texts = [m.data for _, m in reader.decoded(["/chatter"])]
+    assert texts == ["hello"] * 300
+    assert count_with_mcap(path) == 300
+
+
+def test_a_damaged_schema_of_an_unknown_type_loses_its_messages_and_says_so(tmp_path):
+    from bhr_learning.bags.recover import _repair_schemas, _scan_file
+
+    bag = fuzz_bag(tmp_path)
+    path = bag / "bag_0.mcap"
+    data = bytearray(path.read_bytes())
+    data[565] ^= 0x01  # the schema's encoding
+    path.write_bytes(bytes(data))
+    found = _scan_file(path)
+    _repair_schemas(found, {})  # no metadata naming /chatter's type
+    assert found.result.messages == 0 and found.result.rewritten
+    assert any("300 messages on /chatter: its schema record is damaged" in p for p in found.result.problems)

@@ -13,6 +13,7 @@ See docs/design.md, "Experience on disk".
 from __future__ import annotations
 
 import collections
+import contextlib
 import os
 import re
 from dataclasses import dataclass, field
@@ -22,8 +23,8 @@ from typing import Any
 import yaml
 
 from bhr_learning.bags.bag_record import RECORD_NAME, BagRecord, BagRecordError, parse_record, record_items
-from bhr_learning.bags.common import BagError, TopicSpec, parse_qos
-from bhr_learning.bags.mcap_records import McapError
+from bhr_learning.bags.common import BagError, TopicSpec, parse_qos, topic_spec
+from bhr_learning.bags.mcap_records import McapError, SchemaRecord
 from bhr_learning.bags.mcap_scan import ScanReport, check_end, scan_mcap
 from bhr_learning.bags.mcap_writer import McapWriter
 from bhr_learning.bags.writer import FileStats, bag_metadata, metadata_yaml
@@ -215,6 +216,56 @@ def _last_record(found: list[_Found], warnings: list[str]) -> tuple[BagRecord | 
     return last
 
 
+#: Schema encodings of ROS 2 bags (rosbag2 writes ros2msg, or ros2idl for IDL-only types).
+_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl")
+_TYPE_NAME = re.compile(r"[A-Za-z]\w*/(?:msg|srv|action)/[A-Za-z]\w*")
+
+
+def _schema_problem(schema: SchemaRecord) -> str | None:
+    """What is wrong with a schema record a scan read without error (its bytes carry no CRC), or None."""
+    if schema.encoding not in _SCHEMA_ENCODINGS:
+        return f"unknown encoding {schema.encoding!r}"
+    if not _TYPE_NAME.fullmatch(schema.name):
+        return f"type name {schema.name!r} is not package/msg/Name"
+    try:
+        schema.data.decode("utf-8")
+    except UnicodeDecodeError:
+        return "its definition is not UTF-8 text"
+    return None
+
+
+def _repair_schemas(f: _Found, listed: dict[str, dict[str, Any]]) -> None:
+    """Replace each damaged schema of ``f`` by the type store's definition of the type the bag metadata names
+    for its topics; a schema whose type is unknown is dropped with its channels and their messages (said)."""
+    scan, result = f.scan, f.result
+    for sid, schema in sorted(scan.schemas.items()):
+        problem = _schema_problem(schema)
+        if problem is None:
+            continue
+        users = [ch for ch in scan.channels.values() if ch.schema_id == sid]
+        types = sorted({str(listed.get(ch.topic, {}).get("type", "")) for ch in users} - {""})
+        spec = None
+        if len(types) == 1:
+            with contextlib.suppress(BagError):
+                spec = topic_spec(users[0].topic, types[0])
+        f.intact, result.rewritten = False, True
+        if spec is not None and spec.defined:
+            scan.schemas[sid] = SchemaRecord(sid, spec.msgtype, "ros2msg", spec.msgdef.encode())
+            result.damaged_end.append(f"schema {sid} ({problem}); its definition is the type store's {spec.msgtype}")
+            continue
+        del scan.schemas[sid]
+        for ch in users:
+            lost = f.counts.pop(ch.id, 0)
+            del scan.channels[ch.id]
+            result.messages -= lost
+            result.per_topic.pop(ch.topic, None)
+            result.problems.append(
+                f"{lost} messages on {ch.topic}: its schema record is damaged ({problem}) and the bag metadata "
+                "does not name its type"
+            )
+        f.stats = FileStats(f.stats.path, f.stats.start, f.stats.end, result.messages)
+
+
 def _topics(found: list[_Found], listed: dict[str, dict[str, Any]], warnings: list[str]) -> list[TopicSpec]:
     """The topics of the scanned files; QoS and type hash fall back to ``listed`` (the bag metadata's topics)."""
     topics: dict[str, TopicSpec] = {}
@@ -299,12 +350,14 @@ def recover_bag(path: str | os.PathLike[str]) -> RecoveryReport:
             report.metadata_from = f"the rosbag2 record in {where}"
     meta = meta or {}
     custom = {str(k): str(v) for k, v in (meta.get("custom_data") or {}).items()}
-    custom["bhr.recovered"] = f"{report.messages} messages recovered by bhr bag recover"
     listed_topics = {
         t["topic_metadata"]["name"]: t["topic_metadata"]
         for t in meta.get("topics_with_message_count") or []
         if isinstance(t, dict) and isinstance(t.get("topic_metadata"), dict) and "name" in t["topic_metadata"]
     }
+    for f in found:
+        _repair_schemas(f, listed_topics)
+    custom["bhr.recovered"] = f"{report.messages} messages recovered by bhr bag recover"
     specs = _topics(found, listed_topics, report.warnings)
     _rebuild(found, specs, custom)
     if path.is_file():
