@@ -87,7 +87,9 @@ def _mapping(value: Any, key: str, allowed: Iterable[str]) -> Mapping[str, Any]:
     allowed = tuple(allowed)
     unknown = [k for k in value if k not in allowed]
     if unknown:
-        raise WorldError(f"{key}.{unknown[0]}: unknown key; expected one of {', '.join(allowed)}")
+        first = unknown[0]
+        shown = first if isinstance(first, str) and first.isidentifier() else repr(first)  # e.g. a key holding "\n"
+        raise WorldError(f"{key}.{shown}: unknown key; expected one of {', '.join(allowed)}")
     return value
 
 

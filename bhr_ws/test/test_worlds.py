@@ -267,3 +267,10 @@ def test_demo_takes_a_world_and_a_continued_run_keeps_it(tmp_path: Path, monkeyp
     assert seen[-1].world.name == "random:4"
     assert bhr_main(["demo", "--out", str(tmp_path / "fresh"), "--stage", "1"]) == 0
     assert seen[-1].world is None
+
+
+def test_an_unknown_key_with_a_newline_is_named_on_one_line() -> None:
+    """The fuzz suite's case: a key holding a newline broke the one-line message."""
+    with pytest.raises(WorldError) as info:
+        world_from_overlay({"world": {"\n": 0}}, "odd.yaml")
+    assert str(info.value) == "odd.yaml: world.'\\n': unknown key; expected one of name, servos, build, servo, camera"
