@@ -395,17 +395,6 @@ def train_stage1(
     motor_ids = _motor_ids(list(table.joint_names), options.robot_description)
     view = ["x", "y", ROTATION_COLUMN] if table.has_rotation else ["x", "y"]
     out_dir = Path(out)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise LearnerError(f"cannot create output folder {out_dir}: {exc}") from exc
-    write_babbling_data(
-        out_dir / DATA_FILE,
-        table.columns,
-        table.rows,
-        table.trial,
-        f"stage 1 data matrix from {Path(bag).resolve()}\nmotor ids {motor_ids}\n{dataset.report.format()}",
-    )
     progress.line(
         f"stage 1: learning the body schema (seed {options.seed}, readout {options.readout}, view {', '.join(view)})"
     )
@@ -422,6 +411,18 @@ def train_stage1(
         )
     except ValueError as exc:
         raise LearnerError(f"stage 1: {exc}") from exc
+    # Written only once the schema is learned: a failed run leaves no data file (or folder) behind.
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LearnerError(f"cannot create output folder {out_dir}: {exc}") from exc
+    write_babbling_data(
+        out_dir / DATA_FILE,
+        table.columns,
+        table.rows,
+        table.trial,
+        f"stage 1 data matrix from {Path(bag).resolve()}\nmotor ids {motor_ids}\n{dataset.report.format()}",
+    )
     schema = out_dir / SCHEMA_FILE
     stage1.write_body_schema(result, schema)
     files = sorted(p.name for p in out_dir.iterdir())

@@ -426,3 +426,29 @@ def test_node_trains_on_request_and_publishes_its_milestones(learned, tmp_path):
         node.destroy_node()
         rclpy.try_shutdown()
         lease.release()
+
+
+def test_a_failed_learning_leaves_nothing_behind(tmp_path, session, capsys):
+    """Constant babbling (the joints never moved) is refused, and no data file or output folder is left."""
+    still = BabblingData(
+        X=np.concatenate([np.zeros((len(session.X), session.X.shape[1] - 2)), session.X[:, -2:]], axis=1),
+        trial=session.trial,
+        motor_ids=session.motor_ids,
+        truth_limbs=session.truth_limbs,
+        joint_names=session.joint_names,
+        image_rotation=session.image_rotation,
+    )
+    bag = write_babbling_bag(tmp_path / "still", still)
+    out = tmp_path / "run"
+    assert cli(["stage1", "--bag", str(bag), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("learner: error: stage 1: ") and "Traceback" not in err, err
+    assert not out.exists(), sorted(p.name for p in out.iterdir())
+
+
+def test_stage2_on_a_bag_without_its_topics_leaves_no_folder(tmp_path, session, capsys):
+    bag = write_babbling_bag(tmp_path / "babbling", session)  # joint states and fixations, no markers
+    out = tmp_path / "run2"
+    assert cli(["stage2", "--bag", str(bag), "--out", str(out)]) == 1
+    assert "/markers" in capsys.readouterr().err
+    assert not out.exists()

@@ -285,7 +285,7 @@ def learn_stage2(
     from bhr_learning.stage2 import ponnet, ponnet_plots, ponnet_training
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # The folder is made once the bag has given a usable dataset: a bag that cannot leaves nothing behind.
     dataset = exploration_dataset(bag, joint_names=joint_names, alignment=alignment, namespace=namespace)
     # Columns: the joints, their efforts, then the six marker features.
     names = list(dataset.columns[: (len(dataset.columns) - len(ponnet.FEATURES)) // 2])
@@ -294,6 +294,7 @@ def learn_stage2(
             f"{bag}: only {len(dataset)} camera frames saw both markers (need at least {MIN_SAMPLES}):\n"
             f"{dataset.report.format()}"
         )
+    out.mkdir(parents=True, exist_ok=True)
     joints = dataset.select(names)
     markers = dataset.select(ponnet.FEATURES)
     config = ponnet_training.TrainConfig(hidden=hidden, epochs=epochs, seed=seed)
