@@ -63,7 +63,7 @@ def rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     found = re.search(r"^VmRSS:\s+(\d+) kB", text, re.MULTILINE)
-    return int(found.group(1)) * 1024 / 1e6 if found else None
+    return round(int(found.group(1)) * 1024 / 1e6, 2) if found else None
 
 
 class Counter:
@@ -257,7 +257,8 @@ def main() -> int:
                 now = time.monotonic()
                 next_sample = last + args.sample_s
                 end = start + duration
-                time.sleep(max(0.0, min(next_sample, end) - now))
+                # Wake at least every second: a finished babbler is replaced at once, a dead node seen at once.
+                time.sleep(max(0.0, min(next_sample, end, now + 1.0) - now))
                 now = time.monotonic()
                 if not babbler.alive():
                     code = babbler.stop()
