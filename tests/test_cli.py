@@ -20,7 +20,7 @@ def test_demo_options_are_checked_before_anything_starts(tmp_path):
         text=True,
         timeout=60,
     )
-    assert missing.returncode == 2 and "nope.bvh: no such file" in missing.stderr
+    assert missing.returncode == 2 and "nope.bvh: no such BVH file" in missing.stderr
     stage = subprocess.run([BHR, "demo", "--stage", "4"], capture_output=True, text=True, timeout=60)
     assert stage.returncode == 2 and "expected 1, 2 or 3" in stage.stderr
     assert not (tmp_path / "run").exists()

@@ -30,7 +30,7 @@ from pathlib import Path
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bags.cli import add_bag_parser
 from bhr_ws.graph import interrupt_on_signals
-from bhr_ws.imitate import add_imitate_parser
+from bhr_ws.imitate import add_imitate_parser, demonstrations_problem
 from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder, run_folder_problem
 from bhr_ws.worlds import WORLD_FILE, WorldError, load_world, parse_worlds
 
@@ -74,10 +74,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"bhr demo: --out {problem}", file=sys.stderr)
         return 2
     bvh = [Path(f) for f in args.bvh]
-    for path in bvh:
-        if not path.is_file():
-            print(f"bhr demo: --bvh {path}: no such file", file=sys.stderr)
-            return 2
+    if (problem := demonstrations_problem(bvh)) is not None:
+        print(f"bhr demo: --bvh {problem}", file=sys.stderr)
+        return 2
     if args.stage is not None and args.stage > 1 and not args.out:
         # One stage on its own continues a run: the newest run folder that has the previous stage's outputs.
         need = {2: "body_schema.yaml", 3: "ponnet_inverse.json"}[args.stage]

@@ -32,7 +32,9 @@ __all__ = [
     "NodeGraph",
     "NodeProcess",
     "Probe",
+    "exit_description",
     "interrupt_on_signals",
+    "last_error_line",
     "normalise_namespace",
     "resolve_name",
     "ros_environment",
@@ -42,6 +44,11 @@ __all__ = [
 # 0 is everybody's default, so leases start at 1.
 DOMAIN_IDS = range(1, 102)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "bhr-ros-domains"
+
+# A line that says why a node failed: a ROS log line at ERROR or FATAL, faulthandler's header of a native crash,
+# or the last line of a Python traceback (``ValueError: ...``). ``run_node``'s own one-line errors start with the
+# program's name and are matched apart (see :func:`last_error_line`).
+_ERROR_LINE = re.compile(r"\[(ERROR|FATAL)\]|^Fatal Python error|^[A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt)\b")
 
 
 def interrupt_on_signals() -> None:
@@ -145,6 +152,20 @@ class NodeProcess:
     def stderr(self) -> str:
         return self.stderr_path.read_text(errors="replace") if self.stderr_path.exists() else ""
 
+    def last_error(self) -> str:
+        """The last line of this node's stderr that says why it failed (see :func:`last_error_line`)."""
+        return last_error_line(self.stderr(), Path(self.argv[0]).name if self.argv else self.name)
+
+    def failure(self, what: str | None = None) -> str:
+        """One line for whoever launched the node: what happened, its last error line and where its log is.
+
+        ``what`` defaults to how it ended (``exited with exit code 1``, ``exited with signal SIGSEGV``).
+        """
+        if what is None:
+            code = self.popen.poll()
+            what = "is still running" if code is None else f"exited with {exit_description(code)}"
+        return f"{self.name} {what}: {self.last_error()} (its log: {self.stderr_path})"
+
     def wait_for_output(self, text: str, timeout: float, stream: str = "stdout") -> str:
         """Wait until ``text`` appears in the process output; returns the whole output."""
         reader = self.stdout if stream == "stdout" else self.stderr
@@ -154,7 +175,9 @@ class NodeProcess:
             if text in out:
                 return out
             if not self.alive():
-                raise GraphError(f"{self.name} exited with {self.popen.returncode} before printing {text!r}")
+                raise GraphError(
+                    self.failure(f"exited with {exit_description(self.popen.returncode)} before printing {text!r}")
+                )
             if time.monotonic() > deadline:
                 raise GraphError(f"{self.name} did not print {text!r} within {timeout} s")
             time.sleep(0.02)
@@ -270,8 +293,7 @@ class NodeGraph:
         """Raise :class:`GraphError` with its stderr if any child has died."""
         for child in self.children:
             if child.returncode is None and not child.alive():
-                tail = child.stderr()[-3000:]
-                raise GraphError(f"{child.name} exited with {child.popen.returncode}:\n{tail}")
+                raise GraphError(child.failure())
 
     def close(self) -> None:
         """Stop every child (last started first), close the probe, release the domain."""
@@ -283,6 +305,30 @@ class NodeGraph:
         if self._lease is not None:
             self._lease.release()
             self._lease = None
+
+
+def exit_description(code: int) -> str:
+    """``exit code 1`` or, for a process killed by a signal, ``signal SIGSEGV``."""
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"exit code {code}"
+
+
+def last_error_line(text: str, program: str) -> str:
+    """The line of a node's stderr ``text`` that says why it failed, for one-line reports.
+
+    The last of: ``run_node``'s one-line error (it starts with ``program:``), a ROS log line at ERROR or FATAL,
+    faulthandler's ``Fatal Python error``, a traceback's final ``SomethingError: ...``; failing those, the last
+    line written; ``(nothing on stderr)`` when there is none.
+    """
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    for line in reversed(lines):
+        if line.startswith(f"{program}: ") or _ERROR_LINE.search(line):
+            return line
+    return lines[-1] if lines else "(nothing on stderr)"
 
 
 def normalise_namespace(namespace: str) -> str:

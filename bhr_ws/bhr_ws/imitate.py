@@ -24,7 +24,7 @@ import numpy as np
 
 from bhr_imitation.cli import format_matrix
 from bhr_imitation.table3 import Table3File, Table3FileError
-from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, interrupt_on_signals
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, exit_description, interrupt_on_signals
 from bhr_ws.progress import FINAL_LINES_S, ProgressRelay, Say, say
 from bhr_ws.robot import IMAGE_COMPRESSION, IMAGE_TOPIC
 from bhr_ws.robot import start_robot as start_driver_and_camera
@@ -143,21 +143,18 @@ def run_imitator(
         relay_milestones()
         for child in others:
             if not child.alive():
-                raise ImitationRunError(
-                    f"{child.name} exited with {child.popen.returncode} during the imitation:\n{child.stderr()[-2000:]}"
-                )
+                code = exit_description(child.popen.returncode)
+                raise ImitationRunError(child.failure(f"exited with {code} during the imitation"))
         if time.monotonic() > deadline:
             imitator.stop()
-            raise ImitationRunError(f"the imitator did not finish in time:\n{imitator.stderr()[-2000:]}")
+            raise ImitationRunError(imitator.failure("did not finish in time (stopped)"))
         time.sleep(0.1)
     time.sleep(FINAL_LINES_S)
     relay_milestones()
     code = imitator.popen.wait()
     imitator.returncode = code
     if code != 0:
-        errors = [line for line in imitator.stderr().splitlines() if "imitator" in line or "ERROR" in line]
-        detail = errors[-1] if errors else imitator.stderr()[-2000:]
-        raise ImitationRunError(f"the imitator exited with {code}: {detail}")
+        raise ImitationRunError(imitator.failure())
     report_path = Path(out) / "dtw.json"
     try:
         return Table3File.read(report_path).to_dict()
@@ -254,6 +251,26 @@ def run_imitation(
             raise ImitationRunError(str(exc)) from None
 
 
+def demonstrations_problem(files: Sequence[Path]) -> str | None:
+    """Why the BVH ``files`` cannot be imitated, read as the imitator reads them (its defaults), or None.
+
+    Called before any node starts, so a malformed, truncated or handless file is one line naming it and its line,
+    instead of an imitator that fails 30 s into its start-up.
+    """
+    if not files:
+        return None
+    from bhr_imitation.features import ImitationError
+    from bhr_imitation.planning import read_demonstrations
+    from bhr_imitation.runner import ImitatorParams
+
+    defaults = ImitatorParams()
+    try:
+        read_demonstrations(files, scale=defaults.scale, period=defaults.period_s, view_tilt_deg=defaults.view_tilt_deg)
+    except ImitationError as exc:
+        return str(exc)
+    return None
+
+
 def newest_run() -> Path | None:
     """The newest run folder under ``bhr_ws/runs`` that holds ``ponnet_inverse.json`` (None when there is none)."""
     return latest_run("ponnet_inverse.json")
@@ -288,7 +305,18 @@ def cmd_imitate(args: argparse.Namespace) -> int:
     if not args.rtf > 0:
         print(f"bhr imitate: --rtf must be positive, got {args.rtf}", file=sys.stderr)
         return 1
+    from bhr_imitation.features import ImitationError
+    from bhr_imitation.stage2_inputs import check_stage2_outputs
+
+    try:
+        check_stage2_outputs(run)
+    except ImitationError as exc:
+        print(f"bhr imitate: --run {exc}", file=sys.stderr)
+        return 1
     files = [Path(f).resolve() for f in args.files]
+    if (problem := demonstrations_problem(files)) is not None:
+        print(f"bhr imitate: {problem}", file=sys.stderr)
+        return 1
     try:
         report = run_imitation(
             run, files, out=Path(args.out) if args.out else None, seed=args.seed, rtf=args.rtf, say=say

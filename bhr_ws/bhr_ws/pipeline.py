@@ -22,7 +22,6 @@ every child by PID. See docs/design.md, "The demo".
 from __future__ import annotations
 
 import shutil
-import signal
 import sys
 import time
 import traceback
@@ -39,7 +38,7 @@ from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
 from bhr_learning.stage1.babbling import BabblingData
 from bhr_learning.stage2 import read_stage2_summary
-from bhr_ws.graph import GraphError, NodeGraph, NodeProcess
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, exit_description
 from bhr_ws.imitate import run_imitation
 from bhr_ws.progress import ProgressRelay, Say, say, wait_exit, wait_for_subscriptions
 from bhr_ws.report import write_report
@@ -252,27 +251,17 @@ def stop_recorder(recorder: NodeProcess, bag: Path, what: str, emit: Say) -> Non
     if code == 0:
         return
     how = exit_description(code)
-    tail = recorder.stderr()[-2000:]
+    why = f"{recorder.last_error()} (its log: {recorder.stderr_path})"
     try:
         report = recover_bag(bag)
     except (BagError, OSError) as exc:
-        raise DemoError(f"recorder of {what} ended with {how}; its bag cannot be recovered: {exc}\n{tail}") from None
+        raise DemoError(f"recorder of {what} ended with {how}; its bag cannot be recovered: {exc}; {why}") from None
     if report.messages == 0:
-        raise DemoError(f"recorder of {what} ended with {how}; its bag {bag} holds no message\n{tail}")
+        raise DemoError(f"recorder of {what} ended with {how}; its bag {bag} holds no message; {why}")
     emit(
         f"WARNING: recorder of {what} ended with {how} instead of finalising its bag; rebuilt {bag} from its intact "
         f"chunks ({report.messages} messages kept; its log: {recorder.stderr_path})"
     )
-
-
-def exit_description(code: int) -> str:
-    """``exit code 1`` or, for a process killed by a signal, ``signal SIGSEGV``."""
-    if code < 0:
-        try:
-            return f"signal {signal.Signals(-code).name}"
-        except ValueError:
-            return f"signal {-code}"
-    return f"exit code {code}"
 
 
 def train_with_learner(graph: NodeGraph, stage: int, bag: Path, run: Path, seed: int, emit: Say, **params: Any) -> str:
@@ -292,7 +281,7 @@ def train_with_learner(graph: NodeGraph, stage: int, bag: Path, run: Path, seed:
         if not status.message.startswith("running"):
             break
         if not node.alive():
-            raise DemoError(f"learner exited during training:\n{node.stderr()[-2000:]}")
+            raise DemoError(node.failure(f"exited with {exit_description(node.popen.returncode)} during training"))
         last = status.message
         time.sleep(1.0)
     relay.poll()

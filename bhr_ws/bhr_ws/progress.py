@@ -18,7 +18,7 @@ from typing import Any, Protocol
 from std_msgs.msg import String
 
 from bhr_driver.node_utils import PROGRESS_QOS
-from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, Probe, normalise_namespace, resolve_name
+from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, Probe, exit_description, normalise_namespace, resolve_name
 
 __all__ = ["ProgressRelay", "Say", "progress_topic", "say", "wait_exit", "wait_for_subscriptions"]
 
@@ -71,8 +71,8 @@ class ProgressRelay:
 
 
 def failure(child: NodeProcess, what: str) -> GraphError:
-    """``what`` happened to ``child``, with the tail of its stderr (why)."""
-    return GraphError(f"{child.name} {what}:\n{child.stderr()[-2000:]}")
+    """``what`` happened to ``child``, with its last error line (why) and where its log is."""
+    return GraphError(child.failure(what))
 
 
 def wait_exit(graph: NodeGraph, proc: NodeProcess, timeout: float, relays: tuple[ProgressRelay, ...] = ()) -> int:
@@ -83,7 +83,7 @@ def wait_exit(graph: NodeGraph, proc: NodeProcess, timeout: float, relays: tuple
             relay.poll()
         for child in graph.children:
             if child is not proc and child.returncode is None and not child.alive():
-                raise failure(child, f"exited with {child.popen.returncode}")
+                raise failure(child, f"exited with {exit_description(child.popen.returncode)}")
         if time.monotonic() > deadline:
             raise failure(proc, f"did not finish within {timeout:.0f} s")
         time.sleep(0.2)
@@ -93,7 +93,7 @@ def wait_exit(graph: NodeGraph, proc: NodeProcess, timeout: float, relays: tuple
         relay.poll()
     proc.returncode = proc.popen.returncode
     if proc.returncode != 0:
-        raise failure(proc, f"exited with {proc.returncode}")
+        raise failure(proc, f"exited with {exit_description(proc.returncode)}")
     return proc.returncode
 
 

@@ -100,7 +100,7 @@ def wait_for_file(path: Path, child: NodeProcess, timeout: float) -> str:
     deadline = time.monotonic() + timeout
     while not (path.exists() and path.read_text().strip()):
         if not child.alive():
-            raise GraphError(f"{child.name} exited early:\n{child.stderr()[-2000:]}")
+            raise GraphError(child.failure())
         if time.monotonic() > deadline:
             raise GraphError(f"{child.name} did not write {path} within {timeout:.0f} s")
         time.sleep(0.05)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 
+from bhr_imitation.stage2_inputs import FORWARD_FILES, STAGE2_FILES
 from bhr_learning.bags import BagWriter, topic_spec
 from bhr_ws.cli import main
 
@@ -81,3 +82,37 @@ def test_demo_refuses_an_out_that_cannot_be_a_run_folder(tmp_path, capsys):
 def test_ping_arguments_are_checked_before_the_port_is_opened(args, words, capsys):
     code, err = refused(["ping", "--port", "sim", *args], capsys)
     assert code == 2 and words in err, err
+
+
+TRUNCATED_BVH = "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zposition\n"
+
+
+@pytest.mark.parametrize("command", ["imitate", "demo"])
+def test_a_bad_bvh_is_one_line_naming_it_before_any_node_starts(tmp_path, command, capsys):
+    bad = tmp_path / "lift.bvh"
+    bad.write_text(TRUNCATED_BVH)
+    run = tmp_path / "run"
+    if command == "imitate":
+        run.mkdir()
+        for name in STAGE2_FILES + FORWARD_FILES:  # present (the check before any node reads only their names)
+            (run / name).write_text("")
+        argv = ["imitate", "--run", str(run), "--out", str(tmp_path / "out"), str(bad)]
+    else:
+        argv = ["demo", "--stage", "3", "--out", str(run), "--bvh", str(bad)]
+    code, err = refused(argv, capsys)
+    assert code == (1 if command == "imitate" else 2), err
+    assert len(err.strip().splitlines()) == 1 and f"{bad}:" in err and "line" in err, err
+    # Nothing started: no results folder, no node logs (a graph writes processes/ first).
+    expected = ["lift.bvh", "run"] if command == "imitate" else ["lift.bvh"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == expected
+
+
+def test_imitate_names_a_run_folder_without_stage_2_before_any_node_starts(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "ponnet_inverse.json").write_text("{}")
+    code, err = refused(["imitate", "--run", str(run), "--out", str(tmp_path / "out")], capsys)
+    assert code == 1 and err.startswith(f"bhr imitate: --run {run}: missing stage-2 output "), err
+    assert "ponnet_inverse.safetensors" in err and "ponnet_inverse.json," not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()

@@ -15,6 +15,8 @@ from bhr_ws.graph import (
     MessageCollector,
     NodeGraph,
     _param_literal,
+    exit_description,
+    last_error_line,
     normalise_namespace,
     resolve_name,
     ros_environment,
@@ -125,6 +127,64 @@ def test_check_alive_reports_a_dead_childs_stderr(tmp_path, monkeypatch):
         child.popen.wait(timeout=10)
         with pytest.raises(GraphError, match="servo on fire"):
             graph.check_alive()
+    finally:
+        graph.close()
+
+
+TRACEBACK = """[INFO] [1.5] [imitator]: reading 2 BVH files
+Traceback (most recent call last):
+  File "runner.py", line 3, in load
+    raise ValueError("lift.bvh:7: expected a number, got 'x'")
+ValueError: lift.bvh:7: expected a number, got 'x'
+"""
+
+
+@pytest.mark.parametrize(
+    ("text", "line"),
+    [
+        (TRACEBACK, "ValueError: lift.bvh:7: expected a number, got 'x'"),
+        # run_node's one-line error, then closing lines at INFO: the error is the line that says why.
+        (
+            "imitator: parameter run_dir: no ponnet_inverse.json\n[INFO] [2.0] [imitator]: bye\n",
+            "imitator: parameter run_dir: no ponnet_inverse.json",
+        ),
+        (
+            "[INFO] [1.0] [recorder]: recording\n[ERROR] [1.2] [recorder]: disk full\n[INFO] [1.3] [recorder]: 3\n",
+            "[ERROR] [1.2] [recorder]: disk full",
+        ),
+        (
+            'Fatal Python error: Segmentation fault\n\nThread 0x7f (most recent call first):\n  File "x.py", line 1\n',
+            "Fatal Python error: Segmentation fault",
+        ),
+        ("[INFO] [1.0] [camera]: streaming\n", "[INFO] [1.0] [camera]: streaming"),
+        ("", "(nothing on stderr)"),
+    ],
+)
+def test_the_last_error_line_is_the_one_that_says_why(text, line):
+    assert last_error_line(text, "imitator") == line
+
+
+def test_exit_descriptions_name_signals():
+    assert exit_description(1) == "exit code 1"
+    assert exit_description(-signal.SIGSEGV) == "signal SIGSEGV"
+    assert exit_description(-200) == "signal 200"
+
+
+def test_a_failed_child_is_reported_in_one_line_with_its_log(tmp_path, monkeypatch):
+    graph = NodeGraph(tmp_path)
+    try:
+        script = tmp_path / "imitator"
+        script.write_text(
+            f"#!{sys.executable}\nimport sys\nprint('[INFO] [1.0] [imitator]: planning', file=sys.stderr)\n"
+            "raise ValueError('lift.bvh:7: expected a number')\n"
+        )
+        script.chmod(0o755)
+        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
+        child = graph.start("imitator")
+        child.popen.wait(timeout=10)
+        report = child.failure()
+        assert report.startswith("imitator exited with exit code 1: ValueError: lift.bvh:7: expected a number")
+        assert str(child.stderr_path) in report and "\n" not in report
     finally:
         graph.close()
 

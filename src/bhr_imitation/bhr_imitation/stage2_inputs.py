@@ -65,7 +65,13 @@ class Stage2Model:
     arms: ArmAssignment | None = None
 
 
-def _stage2_missing(run_dir: Path, names: Sequence[str]) -> None:
+def check_stage2_outputs(run_dir: Path, names: Sequence[str] | None = None) -> None:
+    """Raise :class:`ImitationError` naming what is missing unless ``run_dir`` holds every stage-2 file ``names``.
+
+    ``names`` defaults to every file stage 3 reads with refinement on (the imitator's default), so a command can
+    check a run folder before it starts a graph.
+    """
+    names = STAGE2_FILES + FORWARD_FILES if names is None else names
     if not run_dir.is_dir():
         raise ImitationError(f"run folder {run_dir} does not exist; run stage 2 first (bhr demo --stage 2)")
     missing = [n for n in names if not (run_dir / n).is_file()]
@@ -117,7 +123,7 @@ def load_stage2(
 
     run = Path(run_dir)
     need_forward = bool(refine_steps) or decouple_arms
-    _stage2_missing(run, STAGE2_FILES + (FORWARD_FILES if need_forward else ()))
+    check_stage2_outputs(run, STAGE2_FILES + (FORWARD_FILES if need_forward else ()))
     try:
         inverse = Ponnet.load(run / "ponnet_inverse")
         forward = Ponnet.load(run / "ponnet_forward") if need_forward else None
