@@ -8,13 +8,14 @@ Each damaged copy is one flipped byte of a bag written here; the rebuilt file is
 from __future__ import annotations
 
 import shutil
+import tracemalloc
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
 from bhr_learning.bags import BagError, BagWriter, bag_info, open_bag, recover_bag, topic_spec
-from bhr_learning.bags.mcap_records import Op
+from bhr_learning.bags.mcap_records import MAX_CHUNK_BYTES, McapError, Op, decompress
 
 MESSAGES = 500
 #: A std_msgs/String "hello" in CDR.
@@ -165,3 +166,58 @@ def test_a_damaged_schema_of_an_unknown_type_loses_its_messages_and_says_so(tmp_
     _repair_schemas(found, {})  # no metadata naming /chatter's type
     assert found.result.messages == 0 and found.result.rewritten
     assert any("300 messages on /chatter: its schema record is damaged" in p for p in found.result.problems)
+
+
+def zstd_frame(data: bytes) -> bytes:
+    from backports import zstd
+
+    return zstd.compress(data)
+
+
+def lz4_frame(data: bytes) -> bytes:
+    import lz4.frame
+
+    return lz4.frame.compress(data)
+
+
+@pytest.mark.parametrize(("name", "compress"), [("zstd", zstd_frame), ("lz4", lz4_frame)])
+def test_chunks_decompress_whole_across_steps_and_frames(name, compress):
+    records = bytes(range(256)) * 12_000  # 3 MB: several decompression steps
+    assert decompress(name, compress(records), len(records)) == records
+    two_frames = compress(records[:1000]) + compress(records[1000:])
+    assert decompress(name, two_frames, len(records)) == records
+    with pytest.raises(McapError, match="decompresses to 1000 bytes, the chunk says 2000"):
+        decompress(name, compress(records[:1000]), 2000)
+
+
+@pytest.mark.parametrize(("name", "compress"), [("zstd", zstd_frame), ("lz4", lz4_frame)])
+def test_a_chunk_that_unpacks_to_more_than_it_states_stops_at_once(name, compress):
+    """A decompression bomb: 256 MB of zeros in about 1 MB or less, in a chunk that states 1000 bytes."""
+    bomb = compress(bytes(256 << 20))
+    assert len(bomb) < (256 << 20) // 100
+    tracemalloc.start()
+    try:
+        with pytest.raises(McapError, match="decompresses to more than the 1000 bytes the chunk says"):
+            decompress(name, bomb, 1000)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 << 20  # one step of output, never the 256 MB
+
+
+def test_a_chunk_stating_an_implausible_size_is_refused_before_unpacking():
+    with pytest.raises(McapError, match=f"more than the {MAX_CHUNK_BYTES} a chunk may hold"):
+        decompress("zstd", b"", MAX_CHUNK_BYTES + 1)
+
+
+def test_a_chunk_whose_stated_size_is_damaged_is_lost_and_said(tmp_path):
+    """The chunk's uncompressed size set to 2**62: no allocation of it, the chunk counted damaged."""
+    bag = fuzz_bag(tmp_path)
+    path = bag / "bag_0.mcap"
+    data = bytearray(path.read_bytes())
+    chunk = data.index(bytes([Op.CHUNK]), 8)
+    data[chunk + 9 + 16 : chunk + 9 + 24] = (1 << 62).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    report = recover_bag(bag)
+    assert report.files[0].chunks_damaged == 1 and "more than the" in report.format(), report.format()
+    assert 0 < count_with_mcap(path) == report.messages < 300

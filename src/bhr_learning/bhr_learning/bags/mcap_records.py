@@ -16,6 +16,7 @@ from enum import IntEnum
 __all__ = [
     "CHUNK_HEAD",
     "MAGIC",
+    "MAX_CHUNK_BYTES",
     "MESSAGE_HEAD",
     "RECORD_HEAD",
     "ChannelRecord",
@@ -146,31 +147,61 @@ def compressor(name: str) -> Callable[[bytes], bytes]:
     raise ValueError(f"unknown MCAP chunk compression {name!r}; expected one of '', 'zstd', 'lz4'")
 
 
+#: The largest chunk this reader unpacks (uncompressed bytes). rosbag2 closes a chunk at 768 KiB by default, so a
+#: chunk is that or one large message; a chunk stating more than 2 GiB is damaged (or hostile), not a recording.
+MAX_CHUNK_BYTES = 1 << 31
+#: Decompressed bytes taken per step, so a chunk whose data unpacks to more than it states stops at once.
+_DECOMPRESS_STEP = 1 << 20
+
+
 def decompress(name: str, data: bytes, size: int) -> bytes:
     """Chunk records compressed by ``name`` back to bytes (``size``: the uncompressed size the chunk states).
+
+    Decompressed a step at a time and stopped as soon as the output passes ``size``, so memory stays within what
+    the chunk states (itself at most :data:`MAX_CHUNK_BYTES`) whatever the compressed bytes hold.
 
     Raises
     ------
     McapError
-        For a compression this reader does not support, or compressed bytes that do not decompress to
-        ``size`` bytes (a damaged chunk: its CRC covers the uncompressed records, so damage shows here first).
+        For a compression this reader does not support, a stated size above :data:`MAX_CHUNK_BYTES`, or
+        compressed bytes that do not decompress to ``size`` bytes (a damaged chunk: its CRC covers the
+        uncompressed records, so damage shows here first).
     """
+    if size > MAX_CHUNK_BYTES:
+        raise McapError(f"the chunk states {size} bytes uncompressed, more than the {MAX_CHUNK_BYTES} a chunk may hold")
     if name == "":
         return data
     if name == "zstd":
         from backports import zstd
 
-        codec, failure = zstd.decompress, zstd.ZstdError
+        new, failure = zstd.ZstdDecompressor, zstd.ZstdError
     elif name == "lz4":
         import lz4.frame
 
-        codec, failure = lz4.frame.decompress, RuntimeError
+        new, failure = lz4.frame.LZ4FrameDecompressor, RuntimeError
     else:
         raise McapError(f"unsupported chunk compression {name!r}")
+    parts: list[bytes] = []
+    total = 0
     try:
-        out = codec(data)
+        # One frame after another (a writer may end a frame and start the next), a step of output at a time.
+        while data:
+            decompressor = new()
+            out = decompressor.decompress(data, max_length=_DECOMPRESS_STEP)
+            while True:
+                parts.append(out)
+                total += len(out)
+                if total > size:
+                    raise McapError(f"{name} data decompresses to more than the {size} bytes the chunk says")
+                if decompressor.eof or decompressor.needs_input:
+                    break
+                out = decompressor.decompress(b"", max_length=_DECOMPRESS_STEP)
+            if not decompressor.eof:
+                break  # the frame is cut off: what came out is short, said below
+            data = decompressor.unused_data
     except (failure, ValueError, EOFError) as exc:
         raise McapError(f"{name} data does not decompress ({exc})") from None
+    out = b"".join(parts)
     if len(out) != size:
         raise McapError(f"{name} data decompresses to {len(out)} bytes, the chunk says {size}")
     return out
