@@ -103,12 +103,14 @@ def test_sim_sit_publishes_marker_truth_with_the_image_stamps(ros_graph):
 def test_video_file_plays_to_the_end_and_exits_cleanly(ros_graph, tmp_path):
     frames = write_video(tmp_path / "clip.avi", 45)
     images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
-    camera = ros_graph.start("camera", {"source": str(tmp_path / "clip.avi")})
+    # wait_subscribers: the 1.5 s clip starts once the probe has matched (under load discovery took longer than
+    # the clip, and every frame went out to nobody).
+    camera = ros_graph.start("camera", {"source": str(tmp_path / "clip.avi"), "wait_subscribers": 1})
     assert camera.popen.wait(timeout=40) == 0
     assert "after 45 frames" in camera.stderr()
     got = images.wait(1, timeout=5)
-    # Frames sent before discovery completed are lost (volatile QoS); those received are in order, and the
-    # last one is the file's last frame (the node waits for the acknowledgements before it exits).
+    # Those received are in order, and the last one is the file's last frame (the node waits for the
+    # acknowledgements before it exits).
     assert (got[-1].width, got[-1].height, got[-1].encoding) == (320, 240, "rgb8")
     assert np.array_equal(image_to_rgb(got[-1]), frames[-1])
     assert all(b > a for a, b in itertools.pairwise(stamp_of(m) for m in got))

@@ -55,6 +55,12 @@ class CameraParams:
         value_range=(0.5, 240.0),
     )
     loop: bool = param(False, "Video file only: restart at the end instead of exiting")
+    wait_subscribers: int = param(
+        0,
+        "Video file only: start playing once camera/image_raw has this many subscribers (a short clip then is not "
+        "played out before discovery has matched them)",
+        value_range=(0, 100),
+    )
     frame_id: str = param("head_camera", "header.frame_id of the images")
     joint_states_topic: str = param(
         "sim/joint_states", SIM_ONLY + "ground-truth physical joint angles the render follows"

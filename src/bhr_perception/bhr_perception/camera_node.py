@@ -59,7 +59,7 @@ class CameraNode(Node):
             )
             self.get_logger().info(f"reading camera device {target} at up to {params.rate_hz:g} frames/s")
         else:
-            self._start_file(str(target), FilePlayer(capture, params.rate_hz, params.loop))
+            self._start_file(str(target), FilePlayer(capture, params.rate_hz, params.loop), params.wait_subscribers)
 
     def _publish_image(self, rgb: np.ndarray, stamp) -> None:
         self._image_pub.publish(numpy_to_image(rgb, "rgb8", Header(stamp=stamp, frame_id=self._frame_id)))
@@ -113,18 +113,24 @@ class CameraNode(Node):
             self._markers_pub.publish(msg)
 
     # --- video file -----------------------------------------------------------------------------------------
-    def _start_file(self, path: str, player: FilePlayer) -> None:
+    def _start_file(self, path: str, player: FilePlayer, wait_subscribers: int) -> None:
         self._source = player
         self._path = path
         self._ending = False
+        self._wait_subscribers = wait_subscribers
         self.create_timer(1.0 / player.rate_hz, self._on_file_tick)
         how = "its own rate" if player.own_rate else "rate_hz (the file reports no frame rate)"
         looping = ", looping" if player.loop else ""
-        self.get_logger().info(f"playing {path} at {player.rate_hz:g} frames/s ({how}){looping}")
+        waiting = f", once camera/image_raw has {wait_subscribers} subscriber(s)" if wait_subscribers else ""
+        self.get_logger().info(f"playing {path} at {player.rate_hz:g} frames/s ({how}){looping}{waiting}")
 
     def _on_file_tick(self) -> None:
         if self._ending:
             return
+        if self._wait_subscribers:
+            if self._image_pub.get_subscription_count() < self._wait_subscribers:
+                return
+            self._wait_subscribers = 0  # matched: play on, whoever comes and goes
         rgb = self._source.next_rgb()
         if rgb is None:
             self._ending = True
