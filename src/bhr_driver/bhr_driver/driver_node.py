@@ -1,6 +1,7 @@
 """The ``dynamixel_driver`` node: the robot's servo bus on ROS topics.
 
-``joint_commands`` in, ``joint_states`` and ``diagnostics`` out, one bus cycle per timer tick. The bus work is
+``joint_commands`` in, ``joint_states`` and ``diagnostics`` out, one bus cycle per period of the node clock (a
+late timer tick runs the cycles it missed: :class:`~bhr_driver.sync_loop.CycleSchedule`). The bus work is
 :class:`~bhr_driver.sync_loop.ServoChain` (ROS-free); this module converts messages and parameters at the
 edges and, with ``port:=sim``, runs the simulated chain in this process. ``rate_hz``, the failure and recovery
 knobs and ``diagnostics_period_s`` are live (``ros2 param set`` changes the running bus cycle); the port, baud,
@@ -23,7 +24,7 @@ from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import SimChain, SimClock, load_sim_config
 from bhr_driver.sim.ros_outputs import SimOutputs
-from bhr_driver.sync_loop import ChainSettings, DriverError, ServoChain
+from bhr_driver.sync_loop import ChainSettings, CycleSchedule, DriverError, ServoChain
 from bhr_driver.transport import SerialTransport, TransportError
 
 SIM_ONLY = "port:=sim only: "
@@ -120,13 +121,17 @@ class DynamixelDriver(Node):
 
         self._states_pub = self.create_publisher(JointState, "joint_states", 10)
         self.create_subscription(JointState, "joint_commands", self._on_command, 10)
-        self._cycle_timer = self.create_timer(1.0 / params.rate_hz, self._on_cycle)
+        # The timer ticks at the cycle rate; the schedule runs the cycles a late tick missed (rcl's timers drop
+        # them), so joint_states keeps its rate on a loaded machine or under a jumpy simulated /clock.
+        self._schedule = CycleSchedule(round(1e9 / params.rate_hz))
+        self._cycle_timer = self.create_timer(1.0 / params.rate_hz, self._on_tick)
         self.diagnostics = DiagnosticsPublisher(self, params.diagnostics_period_s, self.chain.health)
         self.params = LiveParameters(self, params, self._apply_params)
 
     def _apply_params(self, new: DriverParams, _other: dict) -> None:
         """A ``ros2 param set`` of a live parameter: the cycle rate, the chain's knobs, the diagnostics period."""
         self._cycle_timer.timer_period_ns = round(1e9 / new.rate_hz)
+        self._schedule.set_period(round(1e9 / new.rate_hz))
         self.diagnostics.timer.timer_period_ns = round(1e9 / new.diagnostics_period_s)
         self.chain.settings = new.chain_settings()
 
@@ -150,6 +155,17 @@ class DynamixelDriver(Node):
             self.get_logger().warning(f"joint_commands rejected: {rejection}")
         elif clamped:
             self.get_logger().debug(f"joint_commands: targets clamped to the limits for {clamped}")
+
+    def _on_tick(self) -> None:
+        skipped = self._schedule.skipped
+        for _ in range(self._schedule.due(self.get_clock().now().nanoseconds)):
+            self._on_cycle()
+        if self._schedule.skipped > skipped:
+            self.get_logger().warning(
+                f"{self._schedule.skipped} bus cycle(s) skipped so far: the timer came more than "
+                f"{self._schedule.max_catch_up} periods late (a stalled process or a jump of the node clock)",
+                throttle_duration_sec=5.0,
+            )
 
     def _on_cycle(self) -> None:
         result = self.chain.cycle()

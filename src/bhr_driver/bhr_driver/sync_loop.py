@@ -22,11 +22,63 @@ from bhr_driver.protocol import ErrorBit, error_names
 from bhr_driver.robot_model import JointSpec
 from bhr_driver.transport import PortLost, TransportError
 
-__all__ = ["ChainSettings", "CycleResult", "DriverError", "JointServo", "ServoChain"]
+__all__ = ["ChainSettings", "CycleResult", "CycleSchedule", "DriverError", "JointServo", "ServoChain"]
 
 
 class DriverError(StartupError):
     """The driver cannot start: the message says what is missing."""
+
+
+class CycleSchedule:
+    """Bus cycles due at a fixed rate on the caller's clock; a late tick catches up instead of losing its cycle.
+
+    Cycle k is due at ``t0 + k * period`` from the first tick ``t0`` (within half a period, the timer's jitter).
+    :meth:`due` says how many cycles to run now: 0 before the next one is due, 1 on time, and for a tick that came
+    a period or more late (a loaded
+    machine delayed the process, or the simulation's ``/clock`` jumped) every cycle missed, up to
+    ``max_catch_up``; cycles further behind are skipped and counted in :attr:`skipped`. A timer that drops
+    its missed periods (rcl's do) then still gives ``rate`` cycles per second of its clock. A clock that goes
+    back (a simulation restarted) starts the schedule again.
+
+    Parameters
+    ----------
+    period_ns : int
+        Time between cycles on the caller's clock (ns).
+    max_catch_up : int
+        Most cycles one tick runs (the bus needs about 3 ms a cycle, so 3 fit in one 20 ms period).
+    """
+
+    def __init__(self, period_ns: int, max_catch_up: int = 3) -> None:
+        if period_ns <= 0 or max_catch_up < 1:
+            raise ValueError(f"need period_ns > 0 and max_catch_up >= 1, got {period_ns}, {max_catch_up}")
+        self.period_ns = int(period_ns)
+        self.max_catch_up = int(max_catch_up)
+        self.skipped = 0
+        self.caught_up = 0
+        self._next: int | None = None
+
+    def due(self, now_ns: int) -> int:
+        """How many cycles to run at ``now_ns``; the schedule moves past them."""
+        if self._next is None or now_ns < self._next - 2 * self.period_ns:
+            self._next = now_ns  # the first tick, or the clock went back
+        # Half a period of slack: a tick a little early (timer jitter around the first tick's phase) is on time.
+        slack = self.period_ns // 2
+        if now_ns < self._next - slack:
+            return 0
+        behind = (now_ns - self._next + slack) // self.period_ns + 1
+        self._next += behind * self.period_ns
+        run = min(behind, self.max_catch_up)
+        self.caught_up += run - 1
+        self.skipped += behind - run
+        return run
+
+    def set_period(self, period_ns: int) -> None:
+        """A new rate from the next cycle on (``ros2 param set rate_hz``)."""
+        if period_ns <= 0:
+            raise ValueError(f"need period_ns > 0, got {period_ns}")
+        if self._next is not None:
+            self._next += period_ns - self.period_ns
+        self.period_ns = int(period_ns)
 
 
 @dataclass

@@ -16,7 +16,7 @@ from bhr_driver.bus import ServoBus
 from bhr_driver.diagnostics import RateMeter, Status
 from bhr_driver.protocol import ErrorBit
 from bhr_driver.robot_model import JointSpec
-from bhr_driver.sync_loop import ChainSettings, CycleResult, DriverError, ServoChain
+from bhr_driver.sync_loop import ChainSettings, CycleResult, CycleSchedule, DriverError, ServoChain
 from bhr_driver.transport import SerialTransport
 
 # "a" grows with the ticks, "b" is mounted mirrored; both may move half a radian either way.
@@ -209,3 +209,39 @@ def test_status_levels_are_checked():
 
 def test_empty_cycle_has_no_readings():
     assert CycleResult().readings() == ([], [], [], [])
+
+
+# -- the cycle schedule -----------------------------------------------------------------------------------
+MS = 1_000_000
+
+
+def test_a_schedule_on_time_runs_one_cycle_per_tick_despite_jitter():
+    schedule = CycleSchedule(20 * MS)
+    ticks = [0, 20, 41, 59, 80, 102, 119, 140]  # ms: a timer a millisecond or two either side of its phase
+    assert [schedule.due(t * MS) for t in ticks] == [1] * 8
+    assert schedule.caught_up == schedule.skipped == 0
+
+
+def test_a_late_tick_runs_the_cycles_it_missed():
+    schedule = CycleSchedule(20 * MS)
+    # A stall of 50 ms after the tick at 20: rcl drops the ticks due at 40 and 60 and fires at 70, then at 80.
+    runs = [schedule.due(t * MS) for t in (0, 20, 70, 80, 100)]
+    assert runs == [1, 1, 3, 0, 1]  # 40, 60 and 80 caught up at 70; the tick at 80 finds 80 done
+    assert sum(runs) == 100 // 20 + 1 and schedule.caught_up == 2 and schedule.skipped == 0
+
+
+def test_a_long_stall_catches_up_at_most_max_and_counts_the_rest():
+    schedule = CycleSchedule(20 * MS, max_catch_up=3)
+    assert schedule.due(0) == 1
+    assert schedule.due(200 * MS) == 3  # 10 cycles due (20..200): 3 run, 7 skipped
+    assert schedule.skipped == 7 and schedule.due(220 * MS) == 1
+
+
+def test_a_clock_that_goes_back_starts_the_schedule_again_and_a_new_rate_applies_from_the_next_cycle():
+    schedule = CycleSchedule(20 * MS)
+    assert [schedule.due(t * MS) for t in (1000, 1020)] == [1, 1]
+    assert schedule.due(5 * MS) == 1 and schedule.due(25 * MS) == 1  # a restarted simulation at 5 ms
+    schedule.set_period(10 * MS)  # 100 Hz: the next cycle at 35 ms, not 45
+    assert [schedule.due(t * MS) for t in (35, 45, 55)] == [1, 1, 1]
+    with pytest.raises(ValueError):
+        CycleSchedule(0)
