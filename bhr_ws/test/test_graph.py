@@ -96,16 +96,24 @@ def test_a_namespaced_child_gets_the_namespace_and_its_own_logs(tmp_path, monkey
         graph.close()
 
 
+def fake_executable(tmp_path, monkeypatch, name: str, body: str) -> None:
+    """Make ``graph.start(name)`` run a Python script of ``body`` instead of a node."""
+    script = tmp_path / name
+    script.write_text(f"#!{sys.executable}\n{body}")
+    script.chmod(0o755)
+    monkeypatch.setattr("bhr_ws.graph.find_executable", lambda _name: str(script))
+
+
 def test_a_child_that_ignores_sigint_is_killed(tmp_path, monkeypatch):
     graph = NodeGraph(tmp_path)
     try:
-        script = tmp_path / "stubborn"
-        script.write_text(
-            f"#!{sys.executable}\nimport signal, sys, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
-            "print('ready', flush=True)\ntime.sleep(60)\n"
+        fake_executable(
+            tmp_path,
+            monkeypatch,
+            "stubborn",
+            "import signal, sys, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "print('ready', flush=True)\ntime.sleep(60)\n",
         )
-        script.chmod(0o755)
-        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
         child = graph.start("stubborn")
         child.wait_for_output("ready", timeout=10)
         started = time.monotonic()
@@ -119,10 +127,8 @@ def test_a_child_that_ignores_sigint_is_killed(tmp_path, monkeypatch):
 def test_check_alive_reports_a_dead_childs_stderr(tmp_path, monkeypatch):
     graph = NodeGraph(tmp_path)
     try:
-        script = tmp_path / "crashes"
-        script.write_text(f"#!{sys.executable}\nimport sys\nprint('servo on fire', file=sys.stderr)\nsys.exit(3)\n")
-        script.chmod(0o755)
-        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
+        body = "import sys\nprint('servo on fire', file=sys.stderr)\nsys.exit(3)\n"
+        fake_executable(tmp_path, monkeypatch, "crashes", body)
         child = graph.start("crashes")
         child.popen.wait(timeout=10)
         with pytest.raises(GraphError, match="servo on fire"):
@@ -173,13 +179,11 @@ def test_exit_descriptions_name_signals():
 def test_a_failed_child_is_reported_in_one_line_with_its_log(tmp_path, monkeypatch):
     graph = NodeGraph(tmp_path)
     try:
-        script = tmp_path / "imitator"
-        script.write_text(
-            f"#!{sys.executable}\nimport sys\nprint('[INFO] [1.0] [imitator]: planning', file=sys.stderr)\n"
+        body = (
+            "import sys\nprint('[INFO] [1.0] [imitator]: planning', file=sys.stderr)\n"
             "raise ValueError('lift.bvh:7: expected a number')\n"
         )
-        script.chmod(0o755)
-        monkeypatch.setattr("bhr_ws.graph.find_executable", lambda name: str(script))
+        fake_executable(tmp_path, monkeypatch, "imitator", body)
         child = graph.start("imitator")
         child.popen.wait(timeout=10)
         report = child.failure()
