@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PointStamped
 from mcap.reader import make_reader
 from rclpy.duration import Duration
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Int32, String
@@ -182,6 +183,43 @@ def test_recorder_matches_best_effort_publishers_records_every_topic_and_stops_o
     with open_bag(bag) as b:
         assert "/chatter" in b.topics and b.topics["/chatter"].count >= 3
         assert b.topics["/chatter"].qos[0].reliability.name == "BEST_EFFORT"
+
+
+def test_a_latched_message_before_the_first_clock_is_kept(ros_graph, tmp_path):
+    """Under sim time a transient-local sample can reach the recorder before its first /clock does (handed over
+    as the subscription matches): it is written with the first clock time, in order; with no /clock to the end it
+    is counted, in the closing line and the bag's custom data."""
+    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    probe = ros_graph.probe
+    trial = probe.node.create_publisher(Int32, "trial", latched)
+    trial.publish(Int32(data=0))  # before any recorder exists: only the publisher's history holds it
+
+    lonely_bag = tmp_path / "no_clock"
+    lonely = start_recorder(ros_graph, lonely_bag, ["trial"], use_sim_time=True, discovery_period_s=0.2)
+    wait_recording(lonely, ["/trial"])
+    acked(trial)
+    assert stop(lonely) == 0
+    assert "1 received with no /clock after them" in lonely.stderr()
+    with open_bag(lonely_bag) as b:
+        assert b.custom_data["bhr.recorder.before_first_clock"] == "1"
+        assert b.topics["/trial"].count == 0
+
+    bag = tmp_path / "held"
+    recorder = start_recorder(ros_graph, bag, ["trial"], use_sim_time=True, discovery_period_s=0.2)
+    wait_recording(recorder, ["/trial"])
+    acked(trial)  # trial 0 is in the recorder now, and no /clock has been published in this domain yet
+    clock = probe.publisher("/clock", Clock, RELIABLE, timeout=30)
+    for sec in (5, 5, 5, 6, 6, 6):
+        clock.publish(Clock(clock=TimeMsg(sec=sec)))
+        time.sleep(0.1)
+    trial.publish(Int32(data=1))
+    acked(trial)
+    assert stop(recorder) == 0
+    assert "/clock after them" not in recorder.stderr()
+    with open_bag(bag) as b:
+        got = [(m.timestamp, msg.data) for m, msg in b.decoded(["/trial"])]
+    assert [data for _, data in got] == [0, 1], got
+    assert 5 * SEC <= got[0][0] <= got[1][0] <= 6 * SEC, got
 
 
 def test_bad_parameter_is_one_clear_line(ros_graph, tmp_path):

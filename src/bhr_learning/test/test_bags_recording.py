@@ -61,5 +61,5 @@ def test_closing_lines(before_clock):
     summary = BagSummary(Path("/b"), ["b_0.mcap"], {"/joint_states": 10, "/image": 4}, 0, 1)
     lines = closing_lines(summary, {"/image": 2}, before_clock)
     assert lines[0].startswith("bag /b closed: 14 messages in 1 file(s), 2 dropped (writer queue full)")
-    assert lines[0].endswith(", 3 received before the first /clock") == bool(before_clock)
+    assert lines[0].endswith(", 3 received with no /clock after them") == bool(before_clock)
     assert lines[1:] == ["  /image: 4 messages (dropped 2)", "  /joint_states: 10 messages"]

@@ -2,7 +2,10 @@
 
 It subscribes RAW to the topics it is told (or every topic it discovers), with the QoS every publisher can
 serve, and writes each message with its receive time on the node clock (sim time under ``use_sim_time``) as
-the bag timestamp; header stamps stay inside the serialized bytes. A writer thread behind a bounded queue
+the bag timestamp; header stamps stay inside the serialized bytes. Under sim time a message that arrives before
+the first /clock (a transient-local sample handed over at matching, while the clock subscription has not matched
+yet) is held and written with the first clock time, in the order received; one that never gets a clock is counted
+(``bhr.recorder.before_first_clock``). A writer thread behind a bounded queue
 (:class:`~bhr_learning.bags.writer.ThreadedBagWriter`) writes; a message that would overflow it is dropped
 and counted (logged at the end, stored in the bag's ``custom_data``). A killed recorder loses at most the
 last chunk (``bhr bag recover`` rebuilds the index); SIGINT/SIGTERM finalise the bag. A bad output path
@@ -55,7 +58,9 @@ class Recorder(Node):
         self._topics: dict[int, str] = {}
         self._subscribed: set[str] = set()
         self._refused: set[str] = set()
-        self._before_clock = 0
+        self._before_clock = 0  # messages that never got a bag time (sim time, no /clock until the end)
+        self._held: list[tuple[int, bytes]] = []  # received before the first /clock, written once it comes
+        self._held_bytes = 0
         self._sim_time = self.get_parameter("use_sim_time").value
         self.summary = None
         what = "every topic" if self._wanted is None else ", ".join(sorted(self._wanted))
@@ -68,6 +73,8 @@ class Recorder(Node):
     def _discover(self) -> None:
         if self._writer is not None and self._writer.error is not None:
             raise RecorderError(f"writing {self.bag_path} failed: {self._writer.error}")
+        if self._held:
+            self._release_held(self.get_clock().now().nanoseconds)
         for name, types in self.get_topic_names_and_types():
             if name in self._subscribed or name in self._refused:
                 continue
@@ -124,12 +131,30 @@ class Recorder(Node):
         def on_message(data: bytes) -> None:
             stamp = clock.now().nanoseconds
             if stamp == 0 and self._sim_time:
-                # Sim time before the first /clock: no meaningful bag time to give this message.
-                self._before_clock += 1
+                self._hold(topic_id, data)
                 return
+            if self._held:
+                self._release_held(stamp)
             put(topic_id, stamp, data)
 
         return on_message
+
+    def _hold(self, topic_id: int, data: bytes) -> None:
+        """Keep a message that came before the first /clock (up to the writer queue's size; beyond, counted)."""
+        if self._held_bytes + len(data) > self._queue_bytes:
+            self._before_clock += 1
+            return
+        self._held.append((topic_id, data))
+        self._held_bytes += len(data)
+
+    def _release_held(self, stamp: int) -> None:
+        """Write the held messages with the first clock time ``stamp`` (nothing while the clock is still 0)."""
+        if stamp == 0 or self._writer is None:
+            return
+        for topic_id, data in self._held:
+            self._writer.put(topic_id, stamp, data)
+        self._held.clear()
+        self._held_bytes = 0
 
     # -- end --------------------------------------------------------------------------------------
     def finish(self) -> None:
@@ -141,6 +166,10 @@ class Recorder(Node):
         if writer is None:
             logger.info(f"no topic to record appeared; no bag written at {self.bag_path}")
             return
+        if self._held:  # run_node calls finish before the node is destroyed: its clock is still readable
+            self._release_held(self.get_clock().now().nanoseconds)
+            self._before_clock += len(self._held)  # still held: /clock never came
+            self._held.clear()
         dropped = {self._topics[t]: n for t, n in writer.dropped.items() if n}
         if dropped or self._before_clock:
             writer.writer.custom_data["bhr.recorder.dropped"] = ", ".join(f"{t}={n}" for t, n in dropped.items())

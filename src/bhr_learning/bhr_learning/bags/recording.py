@@ -112,12 +112,12 @@ def closing_lines(summary: BagSummary, dropped: Mapping[str, int], before_clock:
     dropped : mapping
         Topic -> messages dropped because the writer queue was full (topics without drops may be absent).
     before_clock : int
-        Messages received under sim time before the first /clock (not recorded: they had no bag time).
+        Messages received under sim time that no /clock followed (not recorded: they had no bag time).
     """
     lines = [
         f"bag {summary.path} closed: {summary.message_count} messages in "
         f"{len(summary.files)} file(s), {sum(dropped.values())} dropped (writer queue full)"
-        + (f", {before_clock} received before the first /clock" if before_clock else "")
+        + (f", {before_clock} received with no /clock after them" if before_clock else "")
     ]
     for topic, count in sorted(summary.counts.items()):
         extra = f" (dropped {dropped[topic]})" if dropped.get(topic) else ""
