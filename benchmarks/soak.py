@@ -10,12 +10,15 @@ The graph, in one leased ROS domain on loopback (:class:`bhr_ws.graph.NodeGraph`
   ``--split-s`` seconds of bag time, in a fresh folder under ``--out``; deleted at the end unless ``--keep``;
 - ``babbler`` (independent design) as the motion source, started again with the next seed whenever it finishes.
 
-Every ``--sample-s`` seconds it prints and records each node's RSS (``/proc/<pid>/status``), and the
+Every ``--sample-s`` seconds it prints and records each node's RSS (``/proc/<pid>/status``) and CPU use over the
+window (``/proc/<pid>/stat``, % of one core), the machine's busy and steal % (``/proc/stat``), and the
 joint_states and camera/image_raw rates over the window (receive times in this process). At the end it stops
 the recorder with SIGINT and prints: memory growth per node (RSS at the end minus RSS after a warm-up of
 min(2 min, 10 % of the run)), the rates' min / median / max over the windows and the worst window as % of
 nominal (the driver's ``rate_hz`` 50 and the camera's 10, times ``--rtf``: both run on sim time), the recorder's
-drops (its closing log and the bag's ``bhr.recorder.dropped``), and whether every split file reads back
+drops (its closing log and the bag's ``bhr.recorder.dropped``), CPU per node in the first and the last fifth
+of the run and the machine's busy % in the windows that missed the rate target against the others (a node
+whose CPU use grows, or a machine that was saturated), and whether every split file reads back
 complete (MCAP scan to the end, summary counts equal to the messages read, totals equal to metadata.yaml).
 Targets (issue 17), printed with PASS/MISS: rates within 5 % of nominal in every window, memory growth under
 20 MB per node over 30 minutes, 0 drops, every file complete. Writes ``samples.csv`` and ``summary.json``
@@ -52,6 +55,7 @@ FAULT_PCT = 1.0  # % of status packets faulty, half dropped and half corrupted
 TOPICS = ["joint_states", "joint_commands", "egomotion/fixation", "egomotion/rotation", "markers", "diagnostics"]
 IMAGE_MB_PER_MIN = 550.0  # 640x480 rgb8 at 10 Hz (benchmarks/image_bag_size.py); lz4 keeps a little less
 RATE_TOLERANCE = 0.05
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 MEMORY_TARGET_MB = 20.0
 PERSISTENT = ["ax12_sim", "dynamixel_driver", "camera", "egomotion", "marker_tracker", "recorder"]
 
@@ -64,6 +68,49 @@ def rss_mb(pid: int) -> float | None:
         return None
     found = re.search(r"^VmRSS:\s+(\d+) kB", text, re.MULTILINE)
     return round(int(found.group(1)) * 1024 / 1e6, 2) if found else None
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time a process has used, in seconds, or None once it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2 :].split()  # after "pid (comm) ": state is fields[0], utime fields[11]
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def machine_ticks() -> tuple[int, int, int]:
+    """The machine's busy, total and steal jiffies since boot (first line of ``/proc/stat``)."""
+    values = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = values[3] + values[4]  # idle + iowait
+    steal = values[7] if len(values) > 7 else 0
+    total = sum(values[:8])
+    return total - idle - steal, total, steal
+
+
+class CpuMeter:
+    """CPU use over each sampling window: per process (% of one core) and the whole machine (% of all cores)."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, float] = {}
+        self._machine = machine_ticks()
+
+    def process_pct(self, pid: int, window_s: float) -> float | None:
+        now = cpu_seconds(pid)
+        before = self._last.get(pid)
+        if now is None:
+            return None
+        self._last[pid] = now
+        return None if before is None else round(100 * (now - before) / window_s, 1)
+
+    def machine_pct(self) -> tuple[float, float]:
+        """(busy %, steal %) of all cores since the last call."""
+        busy, total, steal = machine_ticks()
+        b0, t0, s0 = self._machine
+        self._machine = (busy, total, steal)
+        span = max(1, total - t0)
+        return round(100 * (busy - b0) / span, 1), round(100 * (steal - s0) / span, 1)
 
 
 class Counter:
@@ -252,6 +299,9 @@ def main() -> int:
             print("graph up; soaking", flush=True)
             for c in counters.values():
                 c.take()
+            cpu = CpuMeter()
+            for name in PERSISTENT:
+                cpu.process_pct(nodes[name].pid, 1.0)  # the baseline of each node's first window
             start = last = time.monotonic()
             while True:
                 now = time.monotonic()
@@ -282,14 +332,17 @@ def main() -> int:
                 row["faulty_reads_pct"] = None if faulty is None else round(faulty, 3)
                 for name in PERSISTENT:
                     row[f"{name}_rss_mb"] = rss_mb(nodes[name].pid)
+                    row[f"{name}_cpu_pct"] = cpu.process_pct(nodes[name].pid, window)
                 row["babbler_rss_mb"] = rss_mb(babbler.pid)
                 row["babbler_runs"] = babbler_runs
+                row["machine_busy_pct"], row["machine_steal_pct"] = cpu.machine_pct()
                 samples.append(row)
                 rss = " ".join(f"{n}={row[f'{n}_rss_mb']:.0f}" for n in PERSISTENT if row[f"{n}_rss_mb"] is not None)
                 print(
                     f"  t={row['t_s']:7.1f} s  joint_states {row['joint_states_hz']:6.2f} Hz  "
                     f"(driver says {row['driver_cycles_hz']}/s)  image {row['camera/image_raw_hz']:5.2f} Hz  "
-                    f"faulty reads {row['faulty_reads_pct']} %  RSS MB: {rss}  babbler runs {babbler_runs}",
+                    f"faulty reads {row['faulty_reads_pct']} %  RSS MB: {rss}  babbler runs {babbler_runs}  "
+                    f"machine busy {row['machine_busy_pct']} % (steal {row['machine_steal_pct']} %)",
                     flush=True,
                 )
                 last = now
@@ -392,6 +445,39 @@ def report(args, out, bag, bag_root, samples, recorder_log, nominal, warmup, run
         f"  babbler: {runs} run(s), {failures} failed, max RSS {summary['babbler']['max_rss_mb'] or 0:.0f} MB "
         "(restarted per run; no growth figure)"
     )
+    # CPU: a node whose use grows, and whether the machine was saturated in the windows that missed a rate
+    fifth = max(1, len(samples) // 5)
+    cpu_use = {}
+    for name in PERSISTENT:
+        key = f"{name}_cpu_pct"
+        first = [s[key] for s in samples[:fifth] if s.get(key) is not None]
+        end = [s[key] for s in samples[-fifth:] if s.get(key) is not None]
+        cpu_use[name] = {
+            "first_fifth_pct": statistics.median(first) if first else None,
+            "last_fifth_pct": statistics.median(end) if end else None,
+        }
+    missed = [s for s in samples if any(abs(s[f"{t}_hz"] - hz) > RATE_TOLERANCE * hz for t, hz in nominal.items())]
+    kept = [s for s in samples if s not in missed]
+    busy = {
+        "missed_windows": len(missed),
+        "busy_pct_missed": spread([s["machine_busy_pct"] for s in missed]),
+        "busy_pct_others": spread([s["machine_busy_pct"] for s in kept]),
+        "steal_pct": spread([s["machine_steal_pct"] for s in samples]),
+    }
+    summary["cpu"] = {"nodes": cpu_use, "machine": busy}
+    print("CPU, % of one core, median of the first and the last fifth of the windows:")
+    for name, c in cpu_use.items():
+        if c["first_fifth_pct"] is not None and c["last_fifth_pct"] is not None:
+            print(f"  {name:<17} {c['first_fifth_pct']:5.1f} -> {c['last_fifth_pct']:5.1f} %")
+    for label, key in (("windows that missed a rate", "busy_pct_missed"), ("the other windows", "busy_pct_others")):
+        b = busy[key]
+        if b["median"] is not None:
+            print(f"  machine busy in {label}: median {b['median']:.1f} %, max {b['max']:.1f} % of all cores")
+    if busy["steal_pct"]["max"] is not None:
+        print(
+            f"  steal (time the host gave to others): median {busy['steal_pct']['median']:.1f} %, "
+            f"max {busy['steal_pct']['max']:.1f} %"
+        )
     # Drops and the bag
     logged = re.search(r"closed: (\d+) messages in (\d+) file\(s\), (\d+) dropped", recorder_log)
     bag_check = None

@@ -257,7 +257,8 @@ def test_an_interrupt_stops_every_child_and_keeps_what_was_recorded(tmp_path, ho
     assert record["stages"]["2"]["status"] == "not run" and record["stages"]["3"]["status"] == "not run"
     with open_bag(run / "bags" / "babbling") as bag:  # finalised: metadata and a readable MCAP
         trials = [msg.data for _, msg in bag.decoded(["/babble/trial"])]
-    # The trials babbled before the interrupt, in order (one clean run lost trial 0's marker: see docs/design.md).
+    # The trials babbled before the interrupt, in order (one run lost trial 0's marker: docs/findings.md, "A trial
+    # marker lost before the first /clock").
     assert trials and trials == list(range(trials[0], trials[0] + len(trials))) and trials[-1] >= 1, trials
     report = (run / "report.html").read_text()
     assert "interrupted" in report
