@@ -10,7 +10,6 @@ deadlines (never a fixed sleep waiting for discovery).
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import os
 import re
@@ -435,10 +434,20 @@ class Probe:
         self._thread.start()
 
     def _spin(self) -> None:
+        from rclpy.exceptions import InvalidHandle
         from rclpy.executors import ExternalShutdownException
 
-        with contextlib.suppress(ExternalShutdownException):
-            self._executor.spin()
+        while True:
+            try:
+                self._executor.spin()
+                return
+            except ExternalShutdownException:
+                return
+            except InvalidHandle:
+                # An entity the calling thread destroyed (wait_for_message's subscription, call's client) was in
+                # the wait set being built; rclpy does not guard that (ros2/rclpy#1142) and the spin thread died,
+                # so the probe heard nothing more. The node has already dropped the entity: the next wait omits it.
+                continue
 
     def subscribe(self, topic: str, msg_type: type, qos: Any = 10) -> MessageCollector:
         """Subscribe and collect every message on ``topic``."""

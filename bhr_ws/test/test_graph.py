@@ -248,3 +248,34 @@ def test_a_call_whose_answer_does_not_come_is_resent(tmp_path):
         server.destroy_node()
         rclpy.try_shutdown(context=context)
         lease.release()
+
+
+def test_the_probe_spins_on_after_an_entity_is_destroyed_under_its_wait_set():
+    """rclpy raises InvalidHandle in the spin thread when the calling thread destroys a subscription (as
+    wait_for_message does) while a wait set is being built (seen in CI: the two-robot test's probe then heard no
+    second camera). The probe spins on; a shutdown still ends the spin."""
+    from rclpy.exceptions import InvalidHandle
+    from rclpy.executors import ExternalShutdownException
+
+    from bhr_ws.graph import Probe
+
+    class Executor:
+        def __init__(self, *outcomes):
+            self.outcomes, self.spins = list(outcomes), 0
+
+        def spin(self):
+            self.spins += 1
+            outcome = self.outcomes.pop(0)
+            if outcome is not None:
+                raise outcome
+
+    probe = Probe.__new__(Probe)  # only the spin loop, without a ROS context
+    probe._executor = Executor(InvalidHandle("cannot use Destroyable because destruction was requested"), None)
+    probe._spin()
+    assert probe._executor.spins == 2
+    probe._executor = Executor(InvalidHandle("again"), ExternalShutdownException())
+    probe._spin()
+    assert probe._executor.spins == 2
+    probe._executor = Executor(RuntimeError("anything else"))
+    with pytest.raises(RuntimeError):
+        probe._spin()
