@@ -5,7 +5,7 @@ camera:
     scene: crawl                # source:=sim only: crawl (stage 1) or sit (stages 2, 3)
     rate_hz: 30.0               # sim and device; a video file plays at its own rate
     loop: false                 # video file only: restart at the end instead of exiting (status 0)
-    wait_subscribers: 0         # video file only: play once camera/image_raw has this many subscribers
+    wait_subscribers: 0         # video file or sim: first frame once camera/image_raw has this many subscribers
     frame_id: head_camera
     joint_states_topic: sim/joint_states   # sim: ground-truth physical joint angles
     publish_truth: true         # sim: camera/sim/fixation (crawl), camera/sim/markers (sit)

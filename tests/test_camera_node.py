@@ -100,6 +100,23 @@ def test_sim_sit_publishes_marker_truth_with_the_image_stamps(ros_graph):
     assert camera.alive()
 
 
+def test_the_simulated_camera_waits_for_its_subscribers_and_both_see_the_first_frame(ros_graph):
+    probe = ros_graph.probe
+    first = probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
+    camera = ros_graph.start("camera", {"source": "sim", "scene": "sit", "rate_hz": 10.0, "wait_subscribers": 2})
+    camera.wait_for_output("once camera/image_raw has 2 subscriber(s)", timeout=60, stream="stderr")
+    deadline = time.monotonic() + 30
+    while probe.node.count_publishers("camera/image_raw") < 1:
+        assert time.monotonic() < deadline, "the camera's publisher was never seen"
+        time.sleep(0.05)
+    time.sleep(1.0)  # ten frames' time with one subscriber of two
+    assert not first.messages, "the camera published before its second subscriber"
+    second = probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
+    got_first, got_second = first.wait(3, timeout=30), second.wait(3, timeout=30)
+    assert stamp_of(got_first[0]) == stamp_of(got_second[0]), "the two subscribers saw different first frames"
+    assert camera.alive()
+
+
 def test_video_file_plays_to_the_end_and_exits_cleanly(ros_graph, tmp_path):
     frames = write_video(tmp_path / "clip.avi", 45)
     images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)

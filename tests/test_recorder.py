@@ -375,9 +375,9 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     Tolerance: 1 px median and 5 px at most over the frames both runs processed, when the live node saw
     exactly the recorded frames. The estimator is deterministic on identical images, but its tracks and
     reference frame carry history: the camera starts last, so that both the live node and the recorder see
-    it from its first frame, and the arms move only once the live node has processed a frame; still, on a
-    loaded machine the live node may match the camera late or lose frames (depth-5 image queue), or see a
-    frame before the recorder's subscription is matched, which changes the flow baseline of what follows.
+    it from its first frame (the camera waits for both subscribers), and the arms move only once the live node
+    has processed a frame; still, on a loaded machine the live node may lose frames (depth-5 image queue), which
+    changes the flow baseline of what follows.
     Then the accumulated paths part for good at the lost frame, so the frame-to-frame motion over consecutive
     frames both nodes processed is compared instead (median 0.5 px), and the counts are printed. Coverage is
     counted over the recorded frames from the live node's first one on.
@@ -389,7 +389,10 @@ def test_simulated_run_recorded_and_replayed_into_egomotion(ros_graph, tmp_path)
     wait_recording(recorder, ["/joint_states", "/egomotion/fixation"], timeout=60)
     probe = ros_graph.probe
     heard_live = probe.subscribe("egomotion/fixation", PointStamped, 10)
-    camera = ros_graph.start("camera", {"source": "sim", "rate_hz": 5.0})
+    # The first frame only once the live node and the recorder have both matched: the recorder subscribes when it
+    # discovers the camera, after the live node, and a frame only the live node saw changed its flow baseline for
+    # the rest of the run (seen under the full suite's load).
+    camera = ros_graph.start("camera", {"source": "sim", "rate_hz": 5.0, "wait_subscribers": 2})
     wait_recording(recorder, ["/camera/image_raw"], timeout=60)
     # Each subscription matches the camera on its own; on a loaded machine the live node has been seen to
     # match 2 s after the recorder. The arms move only once it processes frames.

@@ -57,8 +57,9 @@ class CameraParams:
     loop: bool = param(False, "Video file only: restart at the end instead of exiting")
     wait_subscribers: int = param(
         0,
-        "Video file only: start playing once camera/image_raw has this many subscribers (a short clip then is not "
-        "played out before discovery has matched them)",
+        "Video file or simulation: publish the first frame only once camera/image_raw has this many subscribers "
+        "(a short clip is then not played out before discovery has matched them, and every subscriber sees the "
+        "same first frame); a device publishes as it reads",
         value_range=(0, 100),
     )
     frame_id: str = param("head_camera", "header.frame_id of the images")

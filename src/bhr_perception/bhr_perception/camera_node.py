@@ -41,6 +41,7 @@ class CameraNode(Node):
         self._frame_id = params.frame_id
         self._image_pub = self.create_publisher(Image, "camera/image_raw", IMAGE_QOS)
         self._source: FilePlayer | DeviceReader | None = None
+        self._wait_subscribers = params.wait_subscribers
         kind, target = parse_source(str(params.source))
         if kind == "sim":
             self._start_sim(params)
@@ -59,7 +60,7 @@ class CameraNode(Node):
             )
             self.get_logger().info(f"reading camera device {target} at up to {params.rate_hz:g} frames/s")
         else:
-            self._start_file(str(target), FilePlayer(capture, params.rate_hz, params.loop), params.wait_subscribers)
+            self._start_file(str(target), FilePlayer(capture, params.rate_hz, params.loop))
 
     def _publish_image(self, rgb: np.ndarray, stamp) -> None:
         self._image_pub.publish(numpy_to_image(rgb, "rgb8", Header(stamp=stamp, frame_id=self._frame_id)))
@@ -78,14 +79,28 @@ class CameraNode(Node):
         self.create_timer(1.0 / params.rate_hz, self._on_sim_tick)
         self.get_logger().info(
             f"rendering the {params.scene} scene at {params.rate_hz:g} Hz from {self.resolve_topic_name(topic)} "
-            f"(power-on pose until the first message)"
+            f"(power-on pose until the first message){self._waiting_note()}"
         )
+
+    def _waiting_note(self) -> str:
+        n = self._wait_subscribers
+        return f", once camera/image_raw has {n} subscriber(s)" if n else ""
+
+    def _still_waiting(self) -> bool:
+        """True until camera/image_raw has ``wait_subscribers`` subscribers (then never again)."""
+        if self._wait_subscribers:
+            if self._image_pub.get_subscription_count() < self._wait_subscribers:
+                return True
+            self._wait_subscribers = 0  # matched: publish on, whoever comes and goes
+        return False
 
     def _on_joint_states(self, msg: JointState) -> None:
         for name in self._view.follow(msg.name, msg.position):
             self.get_logger().warning(f"joint {name!r} on joint states is not in the robot description; ignored")
 
     def _on_sim_tick(self) -> None:
+        if self._still_waiting():
+            return
         now = self.get_clock().now()
         frame = self._view.render((now - self._start_time).nanoseconds * 1e-9)
         stamp = now.to_msg()
@@ -113,24 +128,20 @@ class CameraNode(Node):
             self._markers_pub.publish(msg)
 
     # --- video file -----------------------------------------------------------------------------------------
-    def _start_file(self, path: str, player: FilePlayer, wait_subscribers: int) -> None:
+    def _start_file(self, path: str, player: FilePlayer) -> None:
         self._source = player
         self._path = path
         self._ending = False
-        self._wait_subscribers = wait_subscribers
         self.create_timer(1.0 / player.rate_hz, self._on_file_tick)
         how = "its own rate" if player.own_rate else "rate_hz (the file reports no frame rate)"
         looping = ", looping" if player.loop else ""
-        waiting = f", once camera/image_raw has {wait_subscribers} subscriber(s)" if wait_subscribers else ""
-        self.get_logger().info(f"playing {path} at {player.rate_hz:g} frames/s ({how}){looping}{waiting}")
+        self.get_logger().info(f"playing {path} at {player.rate_hz:g} frames/s ({how}){looping}{self._waiting_note()}")
 
     def _on_file_tick(self) -> None:
         if self._ending:
             return
-        if self._wait_subscribers:
-            if self._image_pub.get_subscription_count() < self._wait_subscribers:
-                return
-            self._wait_subscribers = 0  # matched: play on, whoever comes and goes
+        if self._still_waiting():
+            return
         rgb = self._source.next_rgb()
         if rgb is None:
             self._ending = True
