@@ -92,8 +92,8 @@ def machine_ticks() -> tuple[int, int, int]:
 class CpuMeter:
     """CPU use over each sampling window: per process (% of one core) and the whole machine (% of all cores)."""
 
-    def __init__(self) -> None:
-        self._last: dict[int, float] = {}
+    def __init__(self, pids: list[int]) -> None:
+        self._last = {pid: cpu_seconds(pid) for pid in pids}  # the start of each process's first window
         self._machine = machine_ticks()
 
     def process_pct(self, pid: int, window_s: float) -> float | None:
@@ -214,6 +214,11 @@ def spread(values: list[float]) -> dict:
     return {"min": min(values), "median": statistics.median(values), "max": max(values)}
 
 
+def within_tolerance(rate_hz: float, nominal_hz: float) -> bool:
+    """Whether a window's rate is within RATE_TOLERANCE of nominal (the issue's target)."""
+    return abs(rate_hz - nominal_hz) <= RATE_TOLERANCE * nominal_hz
+
+
 def verdict(ok: bool) -> str:
     return "PASS" if ok else "MISS"
 
@@ -299,9 +304,7 @@ def main() -> int:
             print("graph up; soaking", flush=True)
             for c in counters.values():
                 c.take()
-            cpu = CpuMeter()
-            for name in PERSISTENT:
-                cpu.process_pct(nodes[name].pid, 1.0)  # the baseline of each node's first window
+            cpu = CpuMeter([nodes[name].pid for name in PERSISTENT])
             start = last = time.monotonic()
             while True:
                 now = time.monotonic()
@@ -383,7 +386,7 @@ def report(args, out, bag, bag_root, samples, recorder_log, nominal, warmup, run
             "nominal_hz": hz,
             **spread(values),
             "worst_pct_of_nominal": 100 * worst / hz if worst is not None else None,
-            "pass": bool(values) and all(abs(v - hz) <= RATE_TOLERANCE * hz for v in values),
+            "pass": bool(values) and all(within_tolerance(v, hz) for v in values),
         }
     summary["rates"] = rates
     cycles = [s["driver_cycles_hz"] for s in samples if s["driver_cycles_hz"] is not None]
@@ -456,8 +459,9 @@ def report(args, out, bag, bag_root, samples, recorder_log, nominal, warmup, run
             "first_fifth_pct": statistics.median(first) if first else None,
             "last_fifth_pct": statistics.median(end) if end else None,
         }
-    missed = [s for s in samples if any(abs(s[f"{t}_hz"] - hz) > RATE_TOLERANCE * hz for t, hz in nominal.items())]
-    kept = [s for s in samples if s not in missed]
+    missed, kept = [], []
+    for s in samples:
+        (kept if all(within_tolerance(s[f"{t}_hz"], hz) for t, hz in nominal.items()) else missed).append(s)
     busy = {
         "missed_windows": len(missed),
         "busy_pct_missed": spread([s["machine_busy_pct"] for s in missed]),

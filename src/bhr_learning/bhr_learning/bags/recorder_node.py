@@ -149,8 +149,9 @@ class Recorder(Node):
 
     def _release_held(self, stamp: int) -> None:
         """Write the held messages with the first clock time ``stamp`` (nothing while the clock is still 0)."""
-        if stamp == 0 or self._writer is None:
+        if stamp == 0:
             return
+        assert self._writer is not None  # a message is held only on a subscription, made with the writer
         for topic_id, data in self._held:
             self._writer.put(topic_id, stamp, data)
         self._held.clear()
