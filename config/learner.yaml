@@ -4,6 +4,7 @@
 learner:
   ros__parameters:
     bag: ""                     # bag directory (or .mcap) to train from
+    more_bags: [""]             # stage 1: further babbling bags learned together with bag; [""] = none
     stage: 1                    # 1: body schema (body_schema.yaml) | 2: limits and PONNET
     out: ""                     # output folder; "" = $BHR_RUN_DIR/stage<N>
     seed: 0

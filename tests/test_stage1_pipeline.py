@@ -222,3 +222,39 @@ def test_stage1_on_a_robot_wired_differently(ros_graph, tmp_path):
     found, truth = learned_and_true_limbs(tmp_path / "stage1", sim_config)
     assert truth == [[1, 2, 5], [3, 4, 6]]
     assert found == truth, f"learned limbs {found}, simulated wiring {truth}\n{run.stdout}"
+
+
+# -- the demo's stage 1 babbles again while undecided ------------------------------------------------
+@pytest.mark.slow
+def test_the_demo_babbles_another_session_while_the_schema_is_undecided(tmp_path, monkeypatch):
+    """Sessions of 4 trials: the first cannot decide (a decision needs 8 trials), so the demo babbles again, into
+    ``bags/babbling_2`` with the next session's seed, and learns from both; at most three sessions in all."""
+    import dataclasses
+
+    from bhr_learning.stage1 import read_body_schema
+    from bhr_learning.stage1.limb_model import MIN_DECIDING_TRIALS
+    from bhr_ws import pipeline
+
+    per_session = 4
+    assert per_session < MIN_DECIDING_TRIALS <= 2 * per_session
+    monkeypatch.setattr(pipeline, "QUICK", dataclasses.replace(pipeline.QUICK, trials=per_session, steps=24))
+    options = pipeline.DemoOptions(out=tmp_path, quick=True, stages=(1,), seed=3)
+    said: list[str] = []
+    result = pipeline.run_stage1(tmp_path, options, said.append)
+    sessions = result["independent_sessions"]
+    assert 2 <= sessions <= 3 and result["trials"] == per_session * sessions
+    assert any("undecided after 4 trials" in line and "babbling 4 more trials" in line for line in said), said
+    bags = sorted(p.name for p in (tmp_path / "bags").iterdir())
+    assert bags == ["babbling", *[f"babbling_{k}" for k in range(2, sessions + 1)]]
+    # The babblers ran with seeds 3, 1003 (, 2003), each as its own node: their logs say so.
+    work = tmp_path / "processes" / "stage1"
+    for k in range(1, sessions + 1):
+        label = "babbler_independent" + (f"_{k}" if k > 1 else "")
+        log = (work / f"{label}.stderr.log").read_text() + (work / f"{label}.stdout.log").read_text()
+        assert f"seed {3 + 1000 * (k - 1)};" in log, log[-2000:]
+    # One data matrix of every session, trials numbered on; the schema says how many trials it rests on.
+    table = read_babbling_data(tmp_path / "babbling_data.csv")
+    assert sorted(set(table.trial.tolist())) == list(range(per_session * sessions))
+    schema = read_body_schema(tmp_path / "body_schema.yaml")
+    assert schema.evidence["trials"] == per_session * sessions
+    assert (sessions == 3) or schema.decided, schema.why

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from bhr_imitation.cli import add_dtw_parser
 from bhr_learning.bags.cli import add_bag_parser
+from bhr_learning.stage1.babbling import MAX_SESSIONS
 from bhr_ws.graph import interrupt_on_signals
 from bhr_ws.imitate import add_imitate_parser, demonstrations_problem
 from bhr_ws.run_folders import RUNS_DIR, STAGES, latest_run, new_run_folder, run_folder_problem
@@ -137,6 +138,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             estimator=args.estimator,
             trials=args.trials,
             steps=args.steps,
+            sessions=args.sessions,
             rtf=args.rtf,
         )
         return evaluate.evaluate_stage1(options)
@@ -271,7 +273,15 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     stage1.add_argument(
         "--estimator", choices=["truth", "ransac"], default="truth", help="offline: egomotion (default truth: fast)"
     )
-    stage1.add_argument("--trials", type=int, default=16, help="offline: babbling trials (default 16, as --quick)")
+    stage1.add_argument(
+        "--trials", type=int, default=16, help="offline: babbling trials a session (default 16, as --quick)"
+    )
+    stage1.add_argument(
+        "--sessions",
+        type=int,
+        default=MAX_SESSIONS,
+        help=f"offline: most sessions, babbled while undecided (default {MAX_SESSIONS}, as the demo)",
+    )
     stage1.add_argument("--steps", type=int, default=40, help="offline: steps per trial (default 40)")
     stage1.add_argument(
         "--rtf", type=_number_in(0.05, MAX_RTF), default=2.0, help="graph: sim seconds per wall second (default 2)"

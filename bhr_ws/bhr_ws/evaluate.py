@@ -29,7 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from bhr_learning.stage1 import learn_body_schema, read_body_schema
+from bhr_learning.stage1.babbling import MAX_SESSIONS, SESSION_SEED_STRIDE
 from bhr_ws.evaluation_table import (
     CSV_FILE,
     FIGURE_FILE,
@@ -107,9 +110,11 @@ class EvaluationOptions:
     seeds: tuple[int, ...] = (0,)
     jobs: int = 2
     estimator: str = "truth"
-    #: Offline babbling length (the graph mode babbles as the quick demo does: 16 trials x 40 steps).
+    #: Offline babbling length (the graph mode babbles as the quick demo does: 16 trials x 40 steps a session).
     trials: int = 16
     steps: int = 40
+    #: Offline: most babbling sessions while undecided (the graph mode: the quick demo's).
+    sessions: int = MAX_SESSIONS
     #: The graph mode's simulated time per wall second (``bhr demo --rtf``).
     rtf: float = 2.0
 
@@ -120,6 +125,7 @@ class EvaluationOptions:
         if self.estimator not in ESTIMATORS:
             raise EvaluationError(f"estimator {self.estimator!r}: expected one of {', '.join(ESTIMATORS)}")
         checks = [("jobs", self.jobs, 1), ("trials", self.trials, 2), ("steps", self.steps, 5)]
+        checks.append(("sessions", self.sessions, 1))
         for name, value, low in checks:
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise EvaluationError(f"{name} must be an integer >= {low}, got {value!r}")
@@ -142,9 +148,14 @@ def run_offline(
     estimator: str = "truth",
     trials: int = 16,
     steps: int = 40,
+    sessions: int = MAX_SESSIONS,
     learner: Callable[..., Any] | None = None,
 ) -> EvaluationRow:
     """Babble offline in world ``spec`` (independent design) and learn the body schema; the run's row.
+
+    As the demo does: while the schema is undecided, babble another session of ``trials`` (babbler seed ``seed +``
+    :data:`~bhr_learning.stage1.babbling.SESSION_SEED_STRIDE` per session, trial ids shifted past the sessions
+    before) and learn from all of them, up to ``sessions`` in all.
 
     ``learner`` (default :func:`~bhr_learning.stage1.learn_body_schema`) is called as ``learner(X, trial,
     motor_ids, view_extra=..., seed=..., limb_sizes=..., study=False)``. A failure of the babbling or the
@@ -153,35 +164,40 @@ def run_offline(
     world = load_world(spec)
     learner = learner if learner is not None else learn_body_schema
     started = time.perf_counter()
+    rows: list[Any] = []
     try:
-        data = simulate_babbling(
-            design="independent",
-            seed=seed,
-            sim_config=world.sim_config,
-            build_robot=world.build_robot(),
-            realism=world.realism,
-            trials=trials,
-            steps=steps,
-            estimator=estimator,
-        )
-        result = learner(
-            data.X,
-            data.trial,
-            data.motor_ids,
-            view_extra=data.image_rotation,
-            seed=seed,
-            limb_sizes=limb_sizes(),
-            study=False,
-        )
+        while True:
+            data = simulate_babbling(
+                design="independent",
+                seed=seed + SESSION_SEED_STRIDE * len(rows),
+                sim_config=world.sim_config,
+                build_robot=world.build_robot(),
+                realism=world.realism,
+                trials=trials,
+                steps=steps,
+                estimator=estimator,
+            )
+            rows.append(data)
+            result = learner(
+                np.concatenate([d.X for d in rows]),
+                np.concatenate([d.trial + k * trials for k, d in enumerate(rows)]),
+                data.motor_ids,
+                view_extra=np.concatenate([d.image_rotation for d in rows]),
+                seed=seed,
+                limb_sizes=limb_sizes(),
+                study=False,
+            )
+            if result.limbs is not None or len(rows) >= sessions:
+                break
     except Exception as exc:  # whatever breaks on one world is that world's result, named in its row
         return EvaluationRow.measured(world, seed, "offline", None, time.perf_counter() - started, note=repr(exc))
     judged = verdict(result.limbs, result.readout, result.evidence)
     return EvaluationRow.measured(world, seed, "offline", judged, time.perf_counter() - started)
 
 
-def _offline_task(task: tuple[str, int, str, int, int]) -> EvaluationRow:
-    spec, seed, estimator, trials, steps = task
-    return run_offline(spec, seed, estimator=estimator, trials=trials, steps=steps)
+def _offline_task(task: tuple[str, int, str, int, int, int]) -> EvaluationRow:
+    spec, seed, estimator, trials, steps, sessions = task
+    return run_offline(spec, seed, estimator=estimator, trials=trials, steps=steps, sessions=sessions)
 
 
 def _offline_worker_init() -> None:
@@ -198,7 +214,7 @@ def _offline_worker_init() -> None:
 def _run_offline_all(
     tasks: list[tuple[str, int]], options: EvaluationOptions, done: Callable[[EvaluationRow], None]
 ) -> None:
-    work = [(spec, seed, options.estimator, options.trials, options.steps) for spec, seed in tasks]
+    work = [(spec, seed, options.estimator, options.trials, options.steps, options.sessions) for spec, seed in tasks]
     if options.jobs == 1:
         for task in work:
             done(_offline_task(task))

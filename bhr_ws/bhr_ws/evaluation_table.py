@@ -56,7 +56,7 @@ CSV_FILE = "evaluate.csv"
 SUMMARY_FILE = "summary.json"
 FIGURE_FILE = "evaluate.png"
 #: Version of ``evaluate.csv``'s columns (written in ``summary.json``).
-CSV_VERSION = 1
+CSV_VERSION = 2  # 2: the trials column
 
 
 class EvaluationError(ValueError):
@@ -141,6 +141,8 @@ class Verdict:
     threshold: float | None
     readout: str | None
     why: str = ""
+    #: Babbling trials behind the result (``evidence['trials']``; 0 when not recorded).
+    trials: int = 0
 
     def right(self, truth: Sequence[Sequence[int]]) -> bool:
         """Decided and equal to the true arms (an undecided schema is not right, nor wrong)."""
@@ -156,8 +158,10 @@ def verdict(limbs: Iterable[Iterable[int]] | None, readout: str | None, evidence
     """
     model = (evidence or {}).get("limb_model")
     found = _sorted_limbs(limbs)
+    trials = (evidence or {}).get("trials")
+    trials = int(trials) if isinstance(trials, int | float) and not isinstance(trials, bool) else 0
     if not isinstance(model, dict):
-        return Verdict(found, found, found is not None, None, None, readout)
+        return Verdict(found, found, found is not None, None, None, readout, trials=trials)
     decided = bool(model.get("decided", found is not None)) and found is not None
     best = model.get("best")
     return Verdict(
@@ -168,6 +172,7 @@ def verdict(limbs: Iterable[Iterable[int]] | None, readout: str | None, evidence
         threshold=as_float(model.get("min_confidence")),
         readout=readout,
         why=str(model.get("why", "")),
+        trials=trials,
     )
 
 
@@ -197,6 +202,8 @@ class EvaluationRow:
     confidence: float | None = None
     threshold: float | None = None
     readout: str | None = None
+    #: Babbling trials the schema was learned from (more than one session's when the first left it undecided).
+    trials: int = 0
     seconds: float = 0.0
     run_folder: str = ""
     note: str = ""
@@ -231,6 +238,7 @@ class EvaluationRow:
             row.found_limbs, row.best_limbs, row.decided = result.found, result.best, result.decided
             row.confidence, row.threshold, row.readout = result.confidence, result.threshold, result.readout
             row.right = result.right(truth)
+            row.trials = result.trials
             row.note = note or (result.why if not result.decided else "")
         return row
 
@@ -275,6 +283,7 @@ class EvaluationRow:
             confidence=as_float(data["confidence"]) if data["confidence"] else None,
             threshold=as_float(data["threshold"]) if data["threshold"] else None,
             readout=data["readout"] or None,
+            trials=int(data["trials"] or 0),
             seconds=float(data["seconds"] or 0.0),
             run_folder=data["run_folder"],
             note=data["note"],
@@ -366,6 +375,7 @@ def summarise(rows: Sequence[EvaluationRow]) -> dict[str, Any]:
             "confidently_wrong": count(outcomes.count("wrong"), n),
             "errors": count(outcomes.count("error"), n),
             "seconds_median": round(float(np.median([r.seconds for r in these])), 1),
+            "trials": {str(t): sum(r.trials == t for r in these) for t in sorted({r.trials for r in these})},
             "wrong_worlds": sorted({f"{r.world} seed {r.seed}" for r in these if r.outcome == "wrong"}),
         }
     return {"version": CSV_VERSION, "csv": CSV_FILE, "modes": modes}

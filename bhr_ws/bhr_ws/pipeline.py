@@ -36,7 +36,7 @@ from bhr_driver.robot_model import RobotDescription
 from bhr_learning.bags import BagError, recover_bag
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
-from bhr_learning.stage1.babbling import BabblingData
+from bhr_learning.stage1.babbling import MAX_SESSIONS, SESSION_SEED_STRIDE, BabblingData
 from bhr_learning.stage2 import read_stage2_summary
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, exit_description
 from bhr_ws.imitate import run_imitation
@@ -82,6 +82,8 @@ class Plan:
     poses: int
     epochs: int
     check_targets: int
+    #: Most independent babbling sessions: stage 1 babbles ``trials`` more while its body schema is undecided.
+    babbling_sessions: int = MAX_SESSIONS
 
 
 # Babbling 40 steps per trial (not the study's 100): with the independent design 10 x 40 steps find the arms in
@@ -294,45 +296,69 @@ def train_with_learner(graph: NodeGraph, stage: int, bag: Path, run: Path, seed:
 # -- stage 1 ------------------------------------------------------------------------------------------
 def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
     plan = options.plan
-    sessions = [("babbling", "independent")] + ([("babbling_study", "study")] if plan.study_session else [])
     session_s = plan.trials * plan.steps * 0.125 + 3.0
-    eta = len(sessions) * session_s / (options.rtf if options.sim else 1.0)
+    sessions = 1 + plan.study_session
+    eta = sessions * session_s / (options.rtf if options.sim else 1.0)
     emit(
-        f"stage 1: babbling {len(sessions)} session(s) of {plan.trials} trials x {plan.steps} steps "
-        f"({', '.join(d for _, d in sessions)} design), about {eta:.0f} s"
+        f"stage 1: babbling {sessions} session(s) of {plan.trials} trials x {plan.steps} steps "
+        f"(independent{', study' if plan.study_session else ''} design), about {eta:.0f} s, and up to "
+        f"{plan.babbling_sessions - 1} more independent one(s) while the body schema is undecided"
     )
-    bags = {}
+    bags: dict[str, Path] = {}
     with NodeGraph(run / "processes" / "stage1") as graph:
         emit(f"stage 1: ROS domain {graph.domain_id}, node logs in {graph.work_dir}")
         # 12 frames/s of sim time: a fixation sample within 50 ms of every 125 ms babbling step.
         timing = _start_robot(graph, options, "crawl", 12.0)
         graph.start("egomotion", timing)
-        for bag_name, design in sessions:
+
+        def babble(bag_name: str, design: str, seed: int, session: int = 1) -> Path:
             bag = run / "bags" / bag_name
             if bag.exists():
                 shutil.rmtree(bag)  # a repeated --stage 1 into the same folder records afresh
             topics = ["joint_states", "egomotion/fixation", "egomotion/rotation", "babble/trial"]
             recorder = f"recorder_{bag_name}"
             recording = StageRecording.start(graph, bag, topics, timing, recorder, topics[:3], options.record_images)
-            babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": options.seed}
-            name = f"babbler_{design}"
+            babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": seed}
+            name = f"babbler_{design}" + (f"_{session}" if session > 1 else "")
             relay = ProgressRelay.follow(graph.probe, name, BABBLER_MILESTONES, emit, f"  babbler ({design}): ")
             babbler = graph.start("babbler", {**babbling, "wait_subscribers": 1, **timing}, name=name, node_name=name)
             wait_exit(graph, babbler, 120 + 3 * session_s, (relay,))
             recording.stop(emit)
-            bags[design] = bag
+            return bag
+
+        for stale in sorted((run / "bags").glob("babbling_[0-9]*")):
+            shutil.rmtree(stale)  # an earlier run's further sessions are not this run's
+        independent = [babble("babbling", "independent", options.seed)]
         emit("stage 1: learning the body schema (learner ~/train)")
-        message = train_with_learner(graph, 1, bags["independent"], run, options.seed, emit)
+        message = train_with_learner(graph, 1, independent[0], run, options.seed, emit)
+        learned = schema_against_truth(run, options)
+        while not learned["decided"] and len(independent) < plan.babbling_sessions:
+            emit(
+                f"stage 1: undecided after {len(independent) * plan.trials} trials ({learned['undecided_why']}); "
+                f"babbling {plan.trials} more trials"
+            )
+            seed = options.seed + SESSION_SEED_STRIDE * len(independent)
+            session = len(independent) + 1
+            independent.append(babble(f"babbling_{session}", "independent", seed, session))
+            more = [str(bag) for bag in independent[1:]]
+            message = train_with_learner(graph, 1, independent[0], run, options.seed, emit, more_bags=more)
+            learned = schema_against_truth(run, options)
+        bags["independent"] = independent[0]
+        if plan.study_session:
+            bags["study"] = babble("babbling_study", "study", options.seed)
     emit(f"stage 1: {message.removeprefix('succeeded: ')}")
-    learned = schema_against_truth(run, options)
     if not learned["decided"]:
         emit(
             "stage 1: the body schema is UNDECIDED, not learned: "
             f"{learned['undecided_why']}. Stage 3 falls back to the robot description's arms. To learn it, run "
-            "stage 1 again with longer babbling, or with the robot put down in another crawl pose."
+            "stage 1 again with the robot put down in another crawl pose."
         )
     sweep = stage1_sweep(run, bags, options, emit)
-    return {**learned, "sweep": sweep, "bags": {k: str(v) for k, v in bags.items()}}
+    sessions_out = {"independent_sessions": len(independent), "trials": len(independent) * plan.trials}
+    bag_paths = {k: str(v) for k, v in bags.items()} | {
+        f"independent_{k + 1}": str(b) for k, b in enumerate(independent) if k
+    }
+    return {**learned, **sessions_out, "sweep": sweep, "bags": bag_paths}
 
 
 def schema_against_truth(run: Path, options: DemoOptions) -> dict[str, Any]:

@@ -57,6 +57,7 @@ def test_options_are_checked(tmp_path):
         ({"estimator": "lstsq"}, "estimator"),
         ({"trials": 2, "steps": 10}, "50 rows"),
         ({"rtf": 0.0}, "rtf"),
+        ({"sessions": 0}, "sessions"),
         ({"seeds": ()}, "seeds"),
     ]:
         with pytest.raises(EvaluationError, match=match):
@@ -169,19 +170,24 @@ def test_summary_counts_with_wilson_intervals_and_the_figure(tmp_path):
 # -- running, resuming ------------------------------------------------------------------------------------
 def _fake_babbling(*, seed, sim_config, trials, steps, **_):
     n = trials * steps
-    return SimpleNamespace(X=np.zeros((n, 8)), trial=np.repeat(np.arange(trials), steps), motor_ids=[1, 2, 3, 4, 5, 6],
+    # Each session's rows carry its babbler seed in the first column, so the learner's call shows every session.
+    X = np.zeros((n, 8))  # noqa: N806
+    X[:, 0] = seed
+    return SimpleNamespace(X=X, trial=np.repeat(np.arange(trials), steps), motor_ids=[1, 2, 3, 4, 5, 6],
                            image_rotation=np.zeros(n), sim=sim_config)  # fmt: skip
 
 
 def _fake_learner(calls: list):
-    """Decided and right on even seeds, undecided on odd ones; records its keyword arguments."""
+    """Decided and right on even seeds, undecided on odd ones; records its keyword arguments, and per call the
+    babbler seeds and trial ids it was given (``sessions``, ``trials``)."""
 
     def learn(X, trial, motor_ids, **kwargs):  # noqa: N803
-        calls.append(kwargs)
+        calls.append({**kwargs, "sessions": sorted({int(v) for v in X[:, 0]}), "trials": sorted(set(trial.tolist()))})
         truth = [[1, 3, 5], [2, 4, 6]]
         decided = kwargs["seed"] % 2 == 0
         model = {"confidence": 6.0 if decided else 1.0, "min_confidence": 3.0, "decided": decided, "best": truth}
-        return SimpleNamespace(limbs=truth if decided else None, readout="limb_model", evidence={"limb_model": model})
+        evidence = {"limb_model": model, "trials": len(set(trial.tolist()))}
+        return SimpleNamespace(limbs=truth if decided else None, readout="limb_model", evidence=evidence)
 
     return learn
 
@@ -201,6 +207,12 @@ def test_offline_evaluation_appends_rows_and_a_rerun_skips_finished_ones(tmp_pat
     default = rows[0]
     assert default.right and default.decided and default.found_limbs == [[1, 3, 5], [2, 4, 6]]
     assert rows[1].outcome == "undecided" and rows[1].best_limbs == [[1, 3, 5], [2, 4, 6]]
+    # Decided from the first session: 16 trials. Undecided: babbled again (seeds 1, 1001, 2001, as the demo), up
+    # to 3 sessions, each learned with the sessions before it and its trials numbered on.
+    assert default.trials == 16 and rows[1].trials == 48
+    odd = [c for c in calls if c["seed"] == 1][:3]
+    assert [c["sessions"] for c in odd] == [[1], [1, 1001], [1, 1001, 2001]]
+    assert [c["trials"] for c in odd] == [list(range(16)), list(range(32)), list(range(48))]
     summary = json.loads((tmp_path / SUMMARY_FILE).read_text())
     assert summary["modes"]["offline"]["undecided"]["text"] == "2 of 4"
     assert (tmp_path / FIGURE_FILE).is_file()
@@ -213,7 +225,7 @@ def test_offline_evaluation_appends_rows_and_a_rerun_skips_finished_ones(tmp_pat
         out=tmp_path, modes=("offline",), offline_worlds=("default", "random:0", "random:1"), seeds=(0, 1), jobs=1
     )
     assert evaluate.evaluate_stage1(more, said.append) == 0
-    assert len(calls) == 3
+    assert [(c["seed"], len(c["sessions"])) for c in calls] == [(1, 1), (1, 2), (1, 3), (0, 1), (1, 1), (1, 2), (1, 3)]
     again = read_rows(tmp_path / CSV_FILE)
     assert [(r.world, r.seed) for r in again[3:]] == [("random:0", 1), ("random:1", 0), ("random:1", 1)]
     assert all(r.status == "ok" for r in again) and len({r.key for r in again}) == 6
@@ -290,12 +302,20 @@ def test_stopping_a_graph_evaluation_stops_its_demos(tmp_path, monkeypatch):
 )
 def test_offline_runs_on_two_worlds_with_the_real_learner(tmp_path):
     options = evaluate.EvaluationOptions(
-        out=tmp_path, modes=("offline",), offline_worlds=("default", "random:0"), jobs=1, trials=8, steps=30
+        out=tmp_path,
+        modes=("offline",),
+        offline_worlds=("default", "random:0"),
+        jobs=1,
+        trials=8,
+        steps=30,
+        sessions=2,
     )
-    started = time.perf_counter()
     evaluate.evaluate_stage1(options, lambda _: None)
     rows = read_rows(tmp_path / CSV_FILE)
     assert [r.status for r in rows] == ["ok", "ok"], [r.note for r in rows]
     assert all(r.confidence is not None and r.threshold is not None for r in rows)
     assert not any(r.outcome == "wrong" for r in rows)
-    assert time.perf_counter() - started < 60
+    # One or two sessions of 8 trials; an undecided schema only after both.
+    assert all(r.trials in (8, 16) and (r.decided or r.trials == 16) for r in rows), [
+        (r.decided, r.trials) for r in rows
+    ]

@@ -22,7 +22,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ __all__ = [
     "describe_stage1",
     "describe_stage2",
     "load_babbling_rows",
+    "load_sessions",
     "read_babbling_data",
     "train",
     "train_stage1",
@@ -82,6 +83,9 @@ class TrainingOptions:
     namespace: str = "/"
     trial_topic: str = "babble/trial"
     robot_description: str = ""
+    #: Further babbling sessions (bags) of the same robot, learned together with the first bag: the demo babbles
+    #: again while the schema is undecided. Each bag's trials keep their own ids, shifted past the bags before.
+    more_bags: list[str] = field(default_factory=list)
     # stage 2
     epochs: int = 1000
     hidden: int = 100
@@ -190,6 +194,36 @@ def load_babbling_rows(bag: str | os.PathLike[str], options: TrainingOptions) ->
     if not keep.any():
         raise LearnerError(f"{path}: no babbling rows (every row was dropped or outside a trial)\n{dataset.report}")
     return dataset, BabblingTable(dataset.columns, dataset.data[keep], dataset.groups[keep])
+
+
+def load_sessions(bags: Sequence[str | os.PathLike[str]], options: TrainingOptions) -> tuple[BabblingTable, str]:
+    """The babbling rows of one or more sessions as one table, and the text of each bag's dataset report.
+
+    Trial ids stay distinct: each bag's ids are shifted past the largest id of the bags before it (the babbler
+    numbers every session from 0), so the per-trial offsets and the folds of the readout never mix two
+    sessions' trials.
+
+    Raises
+    ------
+    LearnerError
+        As :func:`load_babbling_rows`, naming the bag; or when the bags do not have the same columns.
+    """
+    tables, reports = [], []
+    for bag in bags:
+        dataset, table = load_babbling_rows(bag, options)
+        if tables and table.columns != tables[0].columns:
+            raise LearnerError(
+                f"{bag}: columns {', '.join(table.columns)} differ from {bags[0]}'s {', '.join(tables[0].columns)}; "
+                "learn sessions with the same joints and view topics together"
+            )
+        if tables:
+            shift = int(tables[-1].trial.max()) + 1 - int(table.trial.min())
+            table = BabblingTable(table.columns, table.rows, table.trial + shift)
+        tables.append(table)
+        reports.append(f"{Path(bag).resolve()}\n{dataset.report.format()}")
+    rows = np.concatenate([t.rows for t in tables])
+    trial = np.concatenate([t.trial for t in tables])
+    return BabblingTable(tables[0].columns, rows, trial), "\n".join(reports)
 
 
 @dataclass(frozen=True)
@@ -386,11 +420,12 @@ def train_stage1(
     start = time.monotonic()
     if options.readout not in stage1.AUTO_READOUTS:
         raise LearnerError(f"unknown readout {options.readout!r}; expected one of {', '.join(stage1.AUTO_READOUTS)}")
-    progress.line(f"stage 1: reading {bag}")
-    dataset, table = load_babbling_rows(bag, options)
+    bags = [bag, *options.more_bags]
+    progress.line(f"stage 1: reading {', '.join(str(b) for b in bags)}")
+    table, report = load_sessions(bags, options)
     trials = len(np.unique(table.trial))
-    progress.line(f"stage 1: {len(table.rows)} rows from {trials} trials ({dataset.report.dropped} dropped)")
-    for line in dataset.report.format().splitlines()[1:]:
+    progress.line(f"stage 1: {len(table.rows)} rows from {trials} trials in {len(bags)} session(s)")
+    for line in report.splitlines():
         progress.line(f"stage 1: {line.strip()}")
     motor_ids = _motor_ids(list(table.joint_names), options.robot_description)
     view = ["x", "y", ROTATION_COLUMN] if table.has_rotation else ["x", "y"]
@@ -421,7 +456,7 @@ def train_stage1(
         table.columns,
         table.rows,
         table.trial,
-        f"stage 1 data matrix from {Path(bag).resolve()}\nmotor ids {motor_ids}\n{dataset.report.format()}",
+        f"stage 1 data matrix from {len(bags)} session(s)\nmotor ids {motor_ids}\n{report}",
     )
     schema = out_dir / SCHEMA_FILE
     stage1.write_body_schema(result, schema)
@@ -431,6 +466,7 @@ def train_stage1(
     return {
         "stage": 1,
         "bag": str(bag),
+        "bags": [str(b) for b in bags],
         "out": str(out_dir),
         "rows": len(table.rows),
         "trials": int(trials),
@@ -547,7 +583,8 @@ class TrainingJob:
         with self._lock:
             if self.running:
                 raise LearnerError(f"a job is already running: {self._status_text()}")
-            check_bag(bag)
+            for path in [bag, *options.more_bags] if stage == 1 else [bag]:
+                check_bag(path)
             self._state = "running"
             self._text = f"stage {stage} from {bag} into {out}"
             self._started = time.monotonic()

@@ -1,7 +1,8 @@
 """The ``learner`` command line: ``learner stage1|stage2 --bag BAG --out DIR [...]``, ROS-free.
 
-``learner stage1 --bag BAG --out DIR [--seed N] [--readout NAME] [...]`` runs
-:func:`bhr_learning.learner.train_stage1` (writes ``DIR/body_schema.yaml`` and ``DIR/babbling_data.csv``);
+``learner stage1 --bag BAG [--more-bag BAG ...] --out DIR [--seed N] [--readout NAME] [...]`` runs
+:func:`bhr_learning.learner.train_stage1` on one or more babbling sessions (writes ``DIR/body_schema.yaml`` and
+``DIR/babbling_data.csv``);
 ``learner stage2 --bag BAG --out DIR [--seed N] [--epochs N] [--hidden N] [--namespace NS]`` runs
 :func:`bhr_learning.learner.train_stage2`. Prints progress lines (``[learner] ...``, unless ``--quiet``) and
 a one-paragraph result. Exit status 0 on success, 1 on an error (a missing or unreadable bag, a missing
@@ -38,6 +39,13 @@ def parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=d.seed, help=f"seed of every stochastic step (default {d.seed})")
         p.add_argument("--quiet", action="store_true", help="print only the result")
     s1.add_argument(
+        "--more-bag",
+        action="append",
+        default=[],
+        metavar="BAG",
+        help="a further babbling session of the same robot, learned together with --bag (repeatable)",
+    )
+    s1.add_argument(
         "--readout", default=d.readout, help="stage 1 readout (default auto: the one the evidence supports)"
     )
     s1.add_argument("--period", type=float, default=d.period_s, help=f"babbling period T in s (default {d.period_s})")
@@ -72,6 +80,7 @@ def options_from(args: argparse.Namespace) -> TrainingOptions:
             namespace=args.namespace,
             trial_topic=args.trial_topic,
             robot_description=args.robot_description,
+            more_bags=list(args.more_bag),
         )
     return TrainingOptions(seed=args.seed, epochs=args.epochs, hidden=args.hidden, namespace=args.namespace)
 

@@ -37,6 +37,9 @@ class LearnerParams:
     """The learner node's parameters (config/learner.yaml)."""
 
     bag: str = param("", "Bag to train from (directory or .mcap)", live=True)
+    more_bags: list[str] = param(
+        [""], "Stage 1: further babbling bags learned together with bag; [''] = none", live=True
+    )
     stage: int = param(1, "Stage to train: 1 (body schema) or 2 (limits, PONNET)", value_range=(1, 2), live=True)
     out: str = param("", "Output folder; '' = $BHR_RUN_DIR/stage<N>", live=True)
     seed: int = param(0, "Seed of every stochastic step", value_range=(0, 2**31 - 1), live=True)
@@ -75,6 +78,7 @@ class LearnerParams:
             tolerance_s=self.tolerance_s,
             time_source=self.time_source,
             namespace=namespace,
+            more_bags=[b for b in self.more_bags if b],
             epochs=self.epochs,
             hidden=self.hidden,
         )

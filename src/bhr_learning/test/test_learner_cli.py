@@ -284,6 +284,47 @@ def test_the_image_rotation_goes_from_the_bag_to_the_learner_and_the_data_matrix
     assert learned == schema_without_timing(offline_path)
 
 
+def test_two_sessions_are_learned_as_one_table_with_their_trials_kept_apart(tmp_path, session):
+    from bhr_learning import stage1
+
+    # A second session, as the demo babbles it while the schema is undecided: another seed, trials again from 0.
+    second = simulate_babbling(design="independent", trials=6, steps=40, estimator="truth", seed=1001)
+    first_bag = write_babbling_bag(tmp_path / "babbling", session, rotation=True)
+    second_bag = write_babbling_bag(tmp_path / "babbling_2", second, rotation=True, start_ns=500 * SEC)
+    out = tmp_path / "run"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        argv = ["stage1", "--bag", str(first_bag), "--more-bag", str(second_bag), "--out", str(out), "--seed", "0"]
+        assert cli(argv) == 0
+    assert "720 rows from 18 trials in 2 session(s)" in printed.getvalue()
+    table = read_babbling_data(out / DATA_FILE)
+    # The second session's trials 0-5 follow the first's 0-11 as 12-17, rows in recording order.
+    np.testing.assert_array_equal(table.trial, np.concatenate([session.trial, second.trial + 12]))
+    np.testing.assert_allclose(table.X, np.concatenate([session.X, second.X]), atol=1e-6)
+    assert str(second_bag.resolve()) in table.comment
+    # The learner saw the same matrix as an offline call on both sessions with the shifted ids.
+    offline = learn_body_schema(
+        np.concatenate([session.X, second.X]),
+        np.concatenate([session.trial, second.trial + 12]),
+        session.motor_ids,
+        seed=0,
+        view_extra=np.concatenate([session.image_rotation, second.image_rotation]),
+        limb_sizes=[3],
+    )
+    offline_path = tmp_path / "offline.yaml"
+    stage1.write_body_schema(offline, offline_path)
+    assert schema_without_timing(out / SCHEMA_FILE) == schema_without_timing(offline_path)
+    # Sessions must have the same columns: one without the rotation is refused, naming both bags.
+    plain = write_babbling_bag(tmp_path / "plain", second)
+    errors = io.StringIO()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(errors):
+        argv = ["stage1", "--bag", str(first_bag), "--more-bag", str(plain), "--out", str(tmp_path / "mixed")]
+        assert cli(argv) == 1
+    message = errors.getvalue()
+    assert message.count("\n") == 1 and "plain" in message and "differ from" in message and "babbling" in message
+    assert not (tmp_path / "mixed").exists()
+
+
 def test_babbling_table_columns():
     rows = np.arange(8.0).reshape(2, 4)
     table = BabblingTable(("a", "x", "y", "rotation"), rows, np.array([0, 1]))

@@ -22,6 +22,8 @@ __all__ = [
     "AX12_NO_LOAD_SPEED_RAD_S",
     "DESIGNS",
     "END_OF_BABBLING",
+    "MAX_SESSIONS",
+    "SESSION_SEED_STRIDE",
     "BabblingData",
     "BabblingPlan",
     "BabblingRun",
@@ -40,6 +42,13 @@ DESIGNS = ("study", "independent")
 AX12_NO_LOAD_SPEED_RAD_S = 59.0 * 2.0 * math.pi / 60.0
 # Trial id published on babble/trial when the babbling is over (the robot then returns to rest).
 END_OF_BABBLING = -1
+#: Most independent-design babbling sessions of one stage-1 run: after the first, the robot babbles another session
+#: of the same size while its body schema is undecided, and learns from all of them (bhr_ws.pipeline, the offline
+#: harness bhr_ws.evaluate). Chosen on worlds random:0-49 (docs/findings.md, "Stage 1 on any robot").
+MAX_SESSIONS = 3
+#: Session ``k`` (from 1) of a run babbles with seed ``seed + SESSION_SEED_STRIDE * (k - 1)``: no two sessions repeat
+#: a trial's frequencies and signs.
+SESSION_SEED_STRIDE = 1000
 # Half-period counts of the independent design: distinct per joint within a trial (six of these six).
 _INDEPENDENT_HALF_PERIODS = (2, 3, 4, 5, 6, 7)
 # References stay this far (rad) inside the joint limits: the driver clamps at the limit, which would
