@@ -44,7 +44,8 @@ AX12_NO_LOAD_SPEED_RAD_S = 59.0 * 2.0 * math.pi / 60.0
 END_OF_BABBLING = -1
 #: Most independent-design babbling sessions of one stage-1 run: after the first, the robot babbles another session
 #: of the same size while its body schema is undecided, and learns from all of them (bhr_ws.pipeline, the offline
-#: harness bhr_ws.evaluate). Chosen on worlds random:0-49 (docs/findings.md, "Stage 1 on any robot").
+#: harness bhr_ws.evaluate). On worlds random:0-49, seeds 0 and 1, one session decided 93 of 100, two 98, three
+#: none more, never wrong (docs/findings.md, "Stage 1 on any robot").
 MAX_SESSIONS = 3
 #: Session ``k`` (from 1) of a run babbles with seed ``seed + SESSION_SEED_STRIDE * (k - 1)``: no two sessions repeat
 #: a trial's frequencies and signs.
