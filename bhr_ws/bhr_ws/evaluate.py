@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from bhr_learning.stage1 import learn_body_schema, read_body_schema
-from bhr_learning.stage1.babbling import MAX_SESSIONS, SESSION_SEED_STRIDE
+from bhr_learning.stage1.babbling import MAX_SESSIONS, session_seed, session_trials
 from bhr_ws.evaluation_table import (
     CSV_FILE,
     FIGURE_FILE,
@@ -154,8 +154,8 @@ def run_offline(
     """Babble offline in world ``spec`` (independent design) and learn the body schema; the run's row.
 
     As the demo does: while the schema is undecided, babble another session of ``trials`` (babbler seed ``seed +``
-    :data:`~bhr_learning.stage1.babbling.SESSION_SEED_STRIDE` per session, trial ids shifted past the sessions
-    before) and learn from all of them, up to ``sessions`` in all.
+    :func:`~bhr_learning.stage1.babbling.session_seed`, trial ids by
+    :func:`~bhr_learning.stage1.babbling.session_trials`) and learn from all of them, up to ``sessions`` in all.
 
     ``learner`` (default :func:`~bhr_learning.stage1.learn_body_schema`) is called as ``learner(X, trial,
     motor_ids, view_extra=..., seed=..., limb_sizes=..., study=False)``. A failure of the babbling or the
@@ -169,7 +169,7 @@ def run_offline(
         while True:
             data = simulate_babbling(
                 design="independent",
-                seed=seed + SESSION_SEED_STRIDE * len(rows),
+                seed=session_seed(seed, len(rows) + 1),
                 sim_config=world.sim_config,
                 build_robot=world.build_robot(),
                 realism=world.realism,
@@ -180,7 +180,7 @@ def run_offline(
             rows.append(data)
             result = learner(
                 np.concatenate([d.X for d in rows]),
-                np.concatenate([d.trial + k * trials for k, d in enumerate(rows)]),
+                session_trials([d.trial for d in rows]),
                 data.motor_ids,
                 view_extra=np.concatenate([d.image_rotation for d in rows]),
                 seed=seed,

@@ -36,7 +36,7 @@ from bhr_driver.robot_model import RobotDescription
 from bhr_learning.bags import BagError, recover_bag
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
-from bhr_learning.stage1.babbling import MAX_SESSIONS, SESSION_SEED_STRIDE, BabblingData
+from bhr_learning.stage1.babbling import MAX_SESSIONS, BabblingData, session_seed
 from bhr_learning.stage2 import read_stage2_summary
 from bhr_ws.graph import GraphError, NodeGraph, NodeProcess, exit_description
 from bhr_ws.imitate import run_imitation
@@ -337,9 +337,10 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
                 f"stage 1: undecided after {len(independent) * plan.trials} trials ({learned['undecided_why']}); "
                 f"babbling {plan.trials} more trials"
             )
-            seed = options.seed + SESSION_SEED_STRIDE * len(independent)
             session = len(independent) + 1
-            independent.append(babble(f"babbling_{session}", "independent", seed, session))
+            independent.append(
+                babble(f"babbling_{session}", "independent", session_seed(options.seed, session), session)
+            )
             more = [str(bag) for bag in independent[1:]]
             message = train_with_learner(graph, 1, independent[0], run, options.seed, emit, more_bags=more)
             learned = schema_against_truth(run, options)

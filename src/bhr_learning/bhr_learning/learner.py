@@ -32,6 +32,7 @@ from bhr_driver.robot_model import JointSpec, RobotDescription
 from bhr_learning import stage1
 from bhr_learning.bags import BagError
 from bhr_learning.datasets import ROTATION_COLUMN, Alignment, Dataset, DatasetError, babbling_dataset
+from bhr_learning.stage1.babbling import session_trials
 
 __all__ = [
     "BABBLING_DATA_VERSION",
@@ -216,13 +217,10 @@ def load_sessions(bags: Sequence[str | os.PathLike[str]], options: TrainingOptio
                 f"{bag}: columns {', '.join(table.columns)} differ from {bags[0]}'s {', '.join(tables[0].columns)}; "
                 "learn sessions with the same joints and view topics together"
             )
-        if tables:
-            shift = int(tables[-1].trial.max()) + 1 - int(table.trial.min())
-            table = BabblingTable(table.columns, table.rows, table.trial + shift)
         tables.append(table)
         reports.append(f"{Path(bag).resolve()}\n{dataset.report.format()}")
     rows = np.concatenate([t.rows for t in tables])
-    trial = np.concatenate([t.trial for t in tables])
+    trial = session_trials([t.trial for t in tables])
     return BabblingTable(tables[0].columns, rows, trial), "\n".join(reports)
 
 

@@ -32,6 +32,8 @@ __all__ = [
     "babbling_references",
     "plan_babbling",
     "ramp",
+    "session_seed",
+    "session_trials",
     "validated_choice",
 ]
 
@@ -62,6 +64,28 @@ def validated_choice(kind: str, value: str, valid: tuple[str, ...]) -> str:
     if value not in valid:
         raise ValueError(f"unknown {kind} {value!r}; valid: {', '.join(valid)}")
     return value
+
+
+def session_seed(seed: int, session: int) -> int:
+    """The babbler seed of session ``session`` (from 1) of a run babbled with ``seed``."""
+    return int(seed) + SESSION_SEED_STRIDE * (int(session) - 1)
+
+
+def session_trials(trials: Sequence[np.ndarray]) -> np.ndarray:
+    """Several sessions' trial ids as one array, each session's shifted past the largest id before it.
+
+    The babbler numbers every session from 0; shifted, the per-trial offsets and the folds of the readout never
+    mix two sessions' trials. ``session_trials([[0, 0, 1], [0, 1]])`` is ``[0, 0, 1, 2, 3]``.
+    """
+    out, top = [], None
+    for ids in trials:
+        ids = np.asarray(ids).astype(np.int64)
+        if top is not None and len(ids):
+            ids = ids + (top + 1 - int(ids.min()))
+        if len(ids):
+            top = int(ids.max())
+        out.append(ids)
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
 def babbling_references(
