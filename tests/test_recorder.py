@@ -26,6 +26,7 @@ from std_msgs.msg import Int32, String
 from visualization_msgs.msg import ImageMarker
 
 from bhr_learning.bags import BagWriter, open_bag, topic_spec
+from bhr_learning.bags.recording import CLOCK_RUNNING
 from bhr_learning.datasets import Alignment, babbling_dataset, exploration_dataset
 from bhr_ws.graph import GraphError, find_executable
 from bhr_ws.testing import needs_executables
@@ -200,6 +201,7 @@ def test_a_latched_message_before_the_first_clock_is_kept(ros_graph, tmp_path):
     acked(trial)
     assert stop(lonely) == 0
     assert "1 received with no /clock after them" in lonely.stderr()
+    assert CLOCK_RUNNING not in lonely.stderr()
     with open_bag(lonely_bag) as b:
         assert b.custom_data["bhr.recorder.before_first_clock"] == "1"
         assert b.topics["/trial"].count == 0
@@ -216,6 +218,7 @@ def test_a_latched_message_before_the_first_clock_is_kept(ros_graph, tmp_path):
     acked(trial)
     assert stop(recorder) == 0
     assert "/clock after them" not in recorder.stderr()
+    assert CLOCK_RUNNING in recorder.stderr()  # what the demo waits for before a session starts
     with open_bag(bag) as b:
         got = [(m.timestamp, msg.data) for m, msg in b.decoded(["/trial"])]
     assert [data for _, data in got] == [0, 1], got

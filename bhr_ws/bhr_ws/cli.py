@@ -271,7 +271,10 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     stage1.add_argument("--seeds", default="1", help="a count N (seeds 0..N-1), a range A-B or a list A,B (default 1)")
     stage1.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2)")
     stage1.add_argument(
-        "--estimator", choices=["truth", "ransac"], default="truth", help="offline: egomotion (default truth: fast)"
+        "--estimator",
+        choices=["truth", "ransac", "homography"],
+        default="truth",
+        help="offline: egomotion (default truth: fast; ransac, homography: the tracker on rendered frames)",
     )
     stage1.add_argument(
         "--trials", type=int, default=16, help="offline: babbling trials a session (default 16, as --quick)"

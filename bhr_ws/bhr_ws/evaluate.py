@@ -63,8 +63,9 @@ __all__ = [
     "run_offline",
 ]
 
-#: Egomotion estimators of the offline mode: geometric fixation plus drift (fast), or the tracker on rendered images.
-ESTIMATORS = ("truth", "ransac")
+#: Egomotion estimators of the offline mode: geometric fixation plus drift (fast), or the tracker on rendered images
+#: with the egomotion node's affine RANSAC or its homography fit.
+ESTIMATORS = ("truth", "ransac", "homography")
 #: How long a demo has to stop its graph after SIGINT before its process group is killed.
 STOP_GRACE_S = 60.0
 Emit = Callable[[str], None]

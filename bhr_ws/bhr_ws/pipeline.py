@@ -34,6 +34,7 @@ from std_srvs.srv import Trigger
 
 from bhr_driver.robot_model import RobotDescription
 from bhr_learning.bags import BagError, recover_bag
+from bhr_learning.bags.recording import CLOCK_RUNNING
 from bhr_learning.learner import TrainingOptions, load_babbling_rows
 from bhr_learning.stage1 import read_body_schema, run_sweep
 from bhr_learning.stage1.babbling import MAX_SESSIONS, BabblingData, session_seed
@@ -175,10 +176,17 @@ def start_recorder(
     compression: str = "",
 ) -> NodeProcess:
     """Start a ``recorder`` (ROS node ``name``) of ``topics`` into ``bag``; returns once it subscribes to
-    ``listening`` (the streams already published: it subscribes to a topic once it sees its type)."""
+    ``listening`` (the streams already published: it subscribes to a topic once it sees its type) and, under sim
+    time, once its clock runs: what it receives before its first /clock is only held, and is lost if the session
+    ends before the clock comes (seen once with a 2 s session on a loaded machine)."""
     params = {"output": str(bag), "topics": topics, "compression": compression, **timing}
     recorder = graph.start("recorder", params, name=name, node_name=name)
     wait_for_subscriptions(graph, recorder, name, listening, 90)
+    if timing.get("use_sim_time"):
+        try:
+            recorder.wait_for_output(CLOCK_RUNNING, 90, stream="stderr")
+        except GraphError as exc:
+            raise DemoError(f"recorder {name}: {exc}") from None
     return recorder
 
 

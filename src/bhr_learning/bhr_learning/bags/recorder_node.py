@@ -5,7 +5,8 @@ serve, and writes each message with its receive time on the node clock (sim time
 the bag timestamp; header stamps stay inside the serialized bytes. Under sim time a message that arrives before
 the first /clock (a transient-local sample handed over at matching, while the clock subscription has not matched
 yet) is held and written with the first clock time, in the order received; one that never gets a clock is counted
-(``bhr.recorder.before_first_clock``). A writer thread behind a bounded queue
+(``bhr.recorder.before_first_clock``). The first /clock is logged (``sim clock running at T s``), so a caller
+that must not lose the start of a session can wait for that line. A writer thread behind a bounded queue
 (:class:`~bhr_learning.bags.writer.ThreadedBagWriter`) writes; a message that would overflow it is dropped
 and counted (logged at the end, stored in the bag's ``custom_data``). A killed recorder loses at most the
 last chunk (``bhr bag recover`` rebuilds the index); SIGINT/SIGTERM finalise the bag. A bad output path
@@ -24,7 +25,13 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from bhr_driver.node_utils import StartupError, declare_parameters, run_node
 from bhr_learning.bags.common import BagError, topic_spec
-from bhr_learning.bags.recording import RecorderParams, closing_lines, default_output, output_problem
+from bhr_learning.bags.recording import (
+    CLOCK_RUNNING,
+    RecorderParams,
+    closing_lines,
+    default_output,
+    output_problem,
+)
 from bhr_learning.bags.ros_types import MessageTypeError, message_class, qos_to_bag, recording_qos
 from bhr_learning.bags.writer import BagWriter, ThreadedBagWriter
 
@@ -62,6 +69,7 @@ class Recorder(Node):
         self._held: list[tuple[int, bytes]] = []  # received before the first /clock, written once it comes
         self._held_bytes = 0
         self._sim_time = self.get_parameter("use_sim_time").value
+        self._clock_logged = False
         self.summary = None
         what = "every topic" if self._wanted is None else ", ".join(sorted(self._wanted))
         self.get_logger().info(f"recording {what} into {path}")
@@ -73,8 +81,12 @@ class Recorder(Node):
     def _discover(self) -> None:
         if self._writer is not None and self._writer.error is not None:
             raise RecorderError(f"writing {self.bag_path} failed: {self._writer.error}")
+        now = self.get_clock().now().nanoseconds
         if self._held:
-            self._release_held(self.get_clock().now().nanoseconds)
+            self._release_held(now)
+        if self._sim_time and now and not self._clock_logged:
+            self._clock_logged = True
+            self.get_logger().info(f"{CLOCK_RUNNING} at {now / 1e9:.3f} s")
         for name, types in self.get_topic_names_and_types():
             if name in self._subscribed or name in self._refused:
                 continue

@@ -17,7 +17,10 @@ from typing import Any
 from bhr_driver.params import param
 from bhr_learning.bags.writer import BagSummary
 
-__all__ = ["RecorderParams", "closing_lines", "default_output", "output_problem"]
+__all__ = ["CLOCK_RUNNING", "RecorderParams", "closing_lines", "default_output", "output_problem"]
+
+#: The recorder logs this once under sim time, when its first /clock has come (then ``at T s``).
+CLOCK_RUNNING = "sim clock running"
 
 
 @dataclass(frozen=True)
