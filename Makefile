@@ -33,8 +33,18 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# The tests that start no node run in two processes, file by file (a module's fixtures stay in one process); the
+# integration tests then run one at a time, since their deadlines assume the cores are theirs. Both passes run
+# even when the first fails. PYTEST_ARGS runs one plain pytest with those arguments instead.
 test: lint ros2cli
+ifeq ($(strip $(PYTEST_ARGS)),)
+	@status=0; \
+	$(BIN)/python -m pytest -m "not integration" -n 2 --dist loadfile || status=$$?; \
+	$(BIN)/python -m pytest -m integration || status=$$?; \
+	exit $$status
+else
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
+endif
 
 demo: setup
 	$(BIN)/bhr demo
