@@ -171,6 +171,15 @@ def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
         assert np.argmin(matrix[:, i]) == i, f"human {labels[i]} column: {np.round(matrix[:, i], 2)}"
     strict = all(np.argmin(matrix[i]) == i and np.argmin(matrix[:, i]) == i for i in range(4))
     assert strict == table["every_diagonal_is_minimum"]
+    # The study's table (robot vs the mapped human) is there beside the tracking table, with each axis's share.
+    human = table["human"]
+    study = np.array(human["matrix"])
+    print("robot vs the mapped human:", np.round(study, 2), human["axis_shares"]["mean"])
+    assert study.shape == (4, 4) and np.isfinite(study).all() and "tracking" in table["columns"]
+    for label in labels:
+        assert sum(human["axis_shares"][label].values()) == pytest.approx(1.0), label
+    held = all(np.argmin(study[i]) == i and np.argmin(study[:, i]) == i for i in range(4))
+    assert held == human["every_diagonal_is_minimum"]
 
 
 def test_the_report_shows_every_figure(quick_run):

@@ -89,7 +89,9 @@ def test_rehearsal_repeats_the_motions_that_lost_a_hand(ros_graph, stage2_run, t
         assert motion["lost_steps_by_pass"][0] == motion["lost_steps_first_pass"], rehearsal
         assert all(sum(lost.values()) > 0 for lost in motion["lost_steps_by_pass"]), rehearsal
     assert any(re.match(r".*rehearsal 1/2: ", line) for line in lines) == bool(rehearsal["motions"]), lines
-    assert report["every_diagonal_is_minimum"] in (True, False) and len(report["matrix"]) == 4
+    matrix = np.array(report["matrix"])
+    held = all(np.argmin(matrix[i]) == i and np.argmin(matrix[:, i]) == i for i in range(len(matrix)))
+    assert matrix.shape == (4, 4) and report["every_diagonal_is_minimum"] == held
 
 
 @needs_executables(*EXECUTABLES)

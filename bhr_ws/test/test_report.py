@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
+from bhr_imitation.features import FEATURES
 from bhr_imitation.table3 import Table3File
 from bhr_ws.report import main, render_report, write_report
 from bhr_ws.world_check import TargetPool, WorldCheck
@@ -131,6 +132,18 @@ def write_stage3(run: Path) -> None:
         lost_markers={label: {"red": 1, "green": 0} for label in LABELS},
         samples={label: {"steps": 30, "bvh_frames": 400} for label in LABELS},
         period_s=0.125,
+        human={
+            "columns": "the mapped human",
+            "scope": "pooled",
+            "normalisation": "common",
+            # push's row minimum is pull's column: the study table misses what the tracking table holds.
+            "matrix": [[2.5, 2.0, 6.0, 7.0], [3.0, 2.4, 5.0, 6.0], [6.0, 5.0, 1.9, 8.0], [7.0, 6.0, 9.0, 2.6]],
+            "every_diagonal_is_minimum": False,
+            "axis_shares": {
+                label: dict(zip(FEATURES, [0.3, 0.6, 0.01, 0.04, 0.04, 0.01], strict=True))
+                for label in [*LABELS, "mean"]
+            },
+        },
     ).write(run / "dtw.json")
     rows = [",".join(["", *LABELS])] + [",".join([lab, *map(str, r)]) for lab, r in zip(LABELS, matrix, strict=True)]
     (run / "dtw.csv").write_text("\n".join(rows) + "\n")
@@ -258,7 +271,12 @@ def test_full_run_shows_every_figure_and_the_studys_numbers(full_run):
     # Table 3 by hand: the diagonal is minimal in every row and column.
     table3 = page[page.index("Table 3: DTW") :]
     assert re.search(r'v-matched">matched</span> every robot motion \(4\)', table3)
-    assert "columns: human (retargeted targets)" in table3 and "RMS residual 3.4 px" in table3
+    assert "columns: the robot&#x27;s own retargeted targets (tracking table)" in table3
+    assert "RMS residual 3.4 px" in table3
+    study = table3[table3.index("Table 3 as the study defines it") :]
+    assert "Columns: the mapped human; every axis centred" in study
+    assert "Every diagonal the minimum of its row and column: False." in study
+    assert "<td>60 %</td>" in study and "<td>mean</td>" in study
     assert "right 0, left 2" in table3 and "red 1, green 0" in table3 and "steps 30, bvh_frames 400" in table3
     assert "The same with series normalisation" in table3 and "period_s" in table3
     # The body schema against the simulated wiring (the independent design finds it).

@@ -105,7 +105,9 @@ def _per_label(value: Any, label: str) -> str:
 def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
     shows = (
         "DTW (Euclidean local cost, divided by the warping path length K) between the robot's own observed hand "
-        "trajectory (rows) and each human demonstration (columns); own demonstration shaded (green: the minimum of "
+        "trajectory (rows) and each motion's columns, named under each matrix: the robot's own retargeted targets "
+        "(the tracking table, judged below) and, when dtw.json carries it, the human demonstrations mapped into the "
+        "robot's view by the retargeting fit alone (the study's Table 3); own motion shaded (green: the minimum of "
         "its row and column, red: not), each row's minimum outlined."
     )
     study_text = (
@@ -193,6 +195,7 @@ def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[An
     if t3.every_diagonal_is_minimum is not None:
         flag = t3.every_diagonal_is_minimum
         body.append(tag("p", f"dtw.json's own check, every diagonal the minimum of its row and column: {flag}."))
+    body += _human_table(t3, rows, cols)
     # The same matrix with the other normalisation, when dtw.json carries it.
     other = next((k for k in t3.matrices if k != scope), None)
     if other is not None:
@@ -237,6 +240,7 @@ def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[An
         "scope",
         "every_diagonal_is_minimum",
         "study_table3",
+        "human",
         "diagonal",
         "off_diagonal_range",
         "nearest",
@@ -252,6 +256,34 @@ def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[An
                 join([tag("summary", "Everything else in dtw.json"), table(["key", "value"], rest, cls="kv")]),
             )
         )
+    return body
+
+
+def _human_table(t3: Table3File, rows: list[str], cols: list[str]) -> list[Any]:
+    """dtw.json's ``human`` object: the study's Table 3 (robot vs the mapped human) and each axis's share."""
+    human = t3.human
+    if not isinstance(human, dict) or "matrix" not in human:
+        return [tag("p", "This dtw.json has no study table (robot vs the mapped human): written before version 2.")]
+    matrix = [[float(v) for v in row] for row in human["matrix"]]
+    normalisation = _normalisation_text(str(human.get("normalisation")), str(human.get("scope")))
+    shares = human.get("axis_shares") or {}
+    features = list(next(iter(shares.values()), {}))
+    share_rows = [
+        [label, *(f"{100 * float(shares[label][f]):.0f} %" for f in features)]
+        for label in [*rows, "mean"]
+        if isinstance(shares.get(label), dict)
+    ]
+    body: list[Any] = [
+        tag("h4", "Table 3 as the study defines it: the robot vs the human mapped into its view (dtw.json human)"),
+        tag("p", f"Columns: {human.get('columns')}; {normalisation}.", cls="note"),
+        _matrix_table(rows, cols, matrix),
+        tag("p", f"Every diagonal the minimum of its row and column: {human.get('every_diagonal_is_minimum')}."),
+    ]
+    if share_rows:
+        body += [
+            tag("h4", "Each axis's share of the study table's cost (each motion against its own demonstration)"),
+            table(["motion", *features], share_rows, cls="kv"),
+        ]
     return body
 
 

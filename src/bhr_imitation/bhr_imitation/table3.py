@@ -1,9 +1,18 @@
-"""The study's Table 3 and its files: the DTW matrix of robot against human motions, its checks, dtw.json, figures.
+"""The study's Table 3 and its files: the DTW matrices of robot against human motions, their checks, dtw.json, figures.
 
-:func:`score_imitation` builds the matrix (rows: the robot's executed motions, columns: the retargeted human
-demonstrations) with :func:`bhr_imitation.dtw.dtw_matrix`; :func:`table3_checks` and :func:`table3_margins`
-say whether each motion is nearest its own demonstration; :func:`write_results` writes ``dtw.csv``, the
-trajectory CSVs, Figures 35-37 and ``dtw.json``, whose one reader and writer is :class:`Table3File`.
+Two tables, both with the robot's observed hand trajectories as rows:
+
+- the **study's Table 3** (:func:`human_table`): columns the human demonstrations mapped into the robot's view by
+  the retargeting fit alone (:func:`human_in_robot_view`: the 8-point affine for x, y and the 8-point linear fit
+  for the size; not smoothed, not clamped, no size bands), with each axis's share of the cost
+  (:func:`axis_shares`);
+- the **tracking table** (:func:`score_imitation` of the robot against its own retargeted targets, which were
+  smoothed, clamped to its workspace and sized from what it saw): how well the robot followed its commands.
+
+:func:`score_imitation` builds a matrix with :func:`bhr_imitation.dtw.dtw_matrix`; :func:`table3_checks` and
+:func:`table3_margins` say whether each motion is nearest its own column; :func:`write_results` writes ``dtw.csv``
+(the tracking table), the trajectory CSVs, Figures 35-37 and ``dtw.json`` (both tables), whose one reader and
+writer is :class:`Table3File`.
 See docs/design.md, "Stage 3: imitation".
 """
 
@@ -24,16 +33,20 @@ from bhr_imitation.dtw import NORMALISATIONS, SCOPES, dtw, dtw_matrix, normalise
 from bhr_imitation.execution import ExecutedTrajectory
 from bhr_imitation.features import COLOURS, FEATURES
 from bhr_imitation.planning import Demonstration, Preparation
-from bhr_imitation.retarget import ImitationPlan
+from bhr_imitation.retarget import ImitationPlan, apply_affine_2d
 
 __all__ = [
     "FIGURES",
+    "HUMAN_COLUMNS",
     "STUDY_TABLE3",
     "TABLE3_VERSION",
     "ImitationScores",
     "Table3File",
     "Table3FileError",
+    "axis_shares",
     "figure_groups",
+    "human_in_robot_view",
+    "human_table",
     "plot_figures",
     "score_imitation",
     "table3_checks",
@@ -108,6 +121,80 @@ def score_imitation(
     robot_n, human_n = normalised[: len(robot)], normalised[len(robot) :]
     paths = [dtw(r, h).path for r, h in zip(robot_n, human_n, strict=True)]
     return ImitationScores(list(labels), matrix, scope, matrix_other, robot_n, human_n, paths, normalisation)
+
+
+#: What the columns of the study's Table 3 (:func:`human_table`) are.
+HUMAN_COLUMNS = (
+    "human demonstrations mapped into the robot's view by the retargeting fit (x, y: the affine fit of the 8 limit "
+    "points; size: their linear fit), not smoothed, not clamped"
+)
+
+
+def human_in_robot_view(preparation: Preparation) -> list[np.ndarray]:
+    """Each demonstration's (T, 6) hand features mapped into the robot's view by the retargeting fit alone.
+
+    x, y by the affine fit of the 8 limit points (``preparation.retargeting.affine``), the size by their linear fit
+    (``preparation.size_fit``); nothing else: no smoothing, no workspace clamping, no size map from what the robot
+    saw. These are the columns of the study's Table 3.
+    """
+    affine = preparation.retargeting.affine
+    gain, offset, _ = preparation.size_fit
+    out = []
+    for demo in preparation.demonstrations:
+        features = demo.hands.features()
+        hands = [
+            np.column_stack([apply_affine_2d(affine, hand[:, :2]), gain * hand[:, 2] + offset])
+            for hand in (features[:, :3], features[:, 3:])
+        ]
+        out.append(np.hstack(hands))
+    return out
+
+
+def axis_shares(robot: np.ndarray, human: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Each axis's share of the squared local distances summed along a warping path (the shares sum to 1).
+
+    The Euclidean local cost of a path step is the root of the sum over axes of the squared differences, so
+    this says how much of what the DTW compared each axis carried. All NaN when the path costs nothing.
+    """
+    path = np.asarray(path, dtype=np.int64)
+    squared = ((np.asarray(robot)[path[:, 0]] - np.asarray(human)[path[:, 1]]) ** 2).sum(axis=0)
+    total = squared.sum()
+    return squared / total if total > 0 else np.full(squared.shape, np.nan)
+
+
+def human_table(
+    preparation: Preparation,
+    executed: Sequence[ExecutedTrajectory],
+    *,
+    scope: str = "pooled",
+    normalisation: str = "common",
+) -> dict[str, Any]:
+    """The study's Table 3: the robot's observed trajectories (rows) against :func:`human_in_robot_view` (columns).
+
+    Returns dtw.json's ``human`` object: ``columns`` (:data:`HUMAN_COLUMNS`), ``scope``, ``normalisation``, the
+    ``matrix``, its :func:`table3_checks` and ``axis_shares`` (per motion, each feature's share of the cost of the
+    motion against its own demonstration; ``mean`` over the motions).
+    """
+    labels = [d.label for d in preparation.demonstrations]
+    robot = [e.features for e in executed]
+    scores = score_imitation(robot, human_in_robot_view(preparation), labels, scope=scope, normalisation=normalisation)
+    shares = [
+        axis_shares(r, h, p)
+        for r, h, p in zip(scores.robot_normalised, scores.human_normalised, scores.paths, strict=True)
+    ]
+    per_motion = {
+        label: dict(zip(FEATURES, map(float, share), strict=True)) for label, share in zip(labels, shares, strict=True)
+    }
+    costed = [share for share in shares if np.isfinite(share).all()]  # a motion matched at no cost has no shares
+    mean = np.mean(costed, axis=0) if costed else np.full(len(FEATURES), np.nan)
+    return {
+        "columns": HUMAN_COLUMNS,
+        "scope": scope,
+        "normalisation": normalisation,
+        "matrix": np.asarray(scores.matrix, dtype=np.float64).tolist(),
+        **table3_checks(scores.matrix, labels),
+        "axis_shares": {**per_motion, "mean": dict(zip(FEATURES, map(float, mean), strict=True))},
+    }
 
 
 def table3_checks(matrix: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
@@ -210,9 +297,9 @@ def _fmt(value: float) -> str:
 
 
 #: dtw.json's format version (files written before the field existed read as version 0).
-TABLE3_VERSION = 1
-#: What dtw.json's ``rows`` and ``columns`` say the matrix compares (words, not label lists).
-ROWS, COLUMNS = "robot", "human (retargeted targets)"
+TABLE3_VERSION = 2
+#: What dtw.json's ``rows`` and ``columns`` say its top-level matrix (the tracking table) compares.
+ROWS, COLUMNS = "robot", "the robot's own retargeted targets (tracking table)"
 #: Files written before dtw.json had ``normalisation`` used per-axis z-scores.
 OLD_NORMALISATION = "zscore"
 
@@ -244,6 +331,8 @@ class Table3File:
         :func:`table3_checks` of :attr:`matrix` (None when the file lacks one).
     study_table3
         The study's Table 3 (:data:`STUDY_TABLE3`).
+    human
+        The study's Table 3 measured on this run (:func:`human_table`; version 2 on).
     retargeting
         ``residual_px``, ``size_residual``, ``size_map``, ``size_gain``, ``size_offset``, ``size_fit_8_points``,
         ``affine``, ``human_limit_points``.
@@ -275,6 +364,7 @@ class Table3File:
     off_diagonal_range: list[float] | None = None
     margins: dict[str, float] | None = None
     study_table3: dict[str, Any] | None = None
+    human: dict[str, Any] | None = None
     retargeting: dict[str, Any] | None = None
     clamped: dict[str, dict[str, int]] | None = None
     joint_clamped: dict[str, int] | None = None
@@ -304,6 +394,7 @@ class Table3File:
         "off_diagonal_range",
         "margins",
         "study_table3",
+        "human",
         "retargeting",
         "clamped",
         "joint_clamped",
@@ -469,19 +560,27 @@ def write_results(
         writer.writerow(["robot \\ human", *labels])
         for label, row in zip(labels, scores.matrix, strict=True):
             writer.writerow([label, *(_fmt(v) for v in row)])
-    for label, demo, plan, run_ in zip(labels, preparation.demonstrations, preparation.plans, executed, strict=True):
-        files["trajectories"][label] = str(_write_trajectory(out / f"trajectory_{_safe(label)}.csv", demo, plan, run_))
+    mapped = human_in_robot_view(preparation)
+    for label, demo, plan, run_, human in zip(
+        labels, preparation.demonstrations, preparation.plans, executed, mapped, strict=True
+    ):
+        path = out / f"trajectory_{_safe(label)}.csv"
+        files["trajectories"][label] = str(_write_trajectory(path, demo, plan, run_, human))
     files["figures"] = [str(p) for p in plot_figures(out, scores)]
     record = Table3File.build(preparation, executed, scores, files=files, extra=extra, **run)
     record.write(out / "dtw.json")
     return record
 
 
-def _write_trajectory(path: Path, demo: Demonstration, plan: ImitationPlan, run: ExecutedTrajectory) -> Path:
-    """One motion's ``trajectory_<label>.csv``: per step the human, the target, the robot, lost flags, the command."""
+def _write_trajectory(
+    path: Path, demo: Demonstration, plan: ImitationPlan, run: ExecutedTrajectory, mapped: np.ndarray
+) -> Path:
+    """One motion's ``trajectory_<label>.csv``: per step the human, the human mapped into the robot's view (the
+    study's Table-3 column), the target, the robot, lost flags, the command."""
     header = (
         ["step", "t_s"]
         + [f"human_{a}_{h}" for h in ("right", "left") for a in ("x", "y", "s")]
+        + [f"mapped_{f}" for f in FEATURES]
         + [f"target_{f}" for f in FEATURES]
         + [f"robot_{f}" for f in FEATURES]
         + ["lost_red", "lost_green"]
@@ -495,6 +594,7 @@ def _write_trajectory(path: Path, demo: Demonstration, plan: ImitationPlan, run:
             writer.writerow(
                 [k, _fmt(plan.times[k])]
                 + [_fmt(v) for v in human[k]]
+                + [_fmt(v) for v in mapped[k]]
                 + [_fmt(v) for v in plan.targets[k]]
                 + [_fmt(v) for v in run.features[k]]
                 + [int(run.lost[k, 0]), int(run.lost[k, 1])]
