@@ -1,5 +1,9 @@
 """Benchmark: how often stage 3's Table 3 holds (each robot motion nearest its own demonstration), over runs.
 
+Both tables of dtw.json are tallied: the study's Table 3 (``human``: the robot against the human demonstrations
+mapped into its view; dtw.json version 2 on) and the tracking table (``matrix``: the robot against its own
+retargeted targets).
+
 Whether push and pull come out nearest their own demonstrations varies from run to run (a hand hidden behind
 the other arm, servo and camera timing), so no single test can check it: this script measures the rate.
 
@@ -25,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import binomtest
 
-from bhr_imitation.table3 import Table3File, Table3FileError
+from bhr_imitation.table3 import Table3File, Table3FileError, table3_margins
 
 LIFTS = ("lift-left", "lift-right")
 
@@ -60,11 +64,21 @@ def run_demos(seeds: list[int], out: Path) -> list[Path]:
     return runs
 
 
-def held(table: Table3File, labels: tuple[str, ...] | None = None) -> bool:
+def held(all_labels: list[str], matrix: np.ndarray, labels: tuple[str, ...] | None = None) -> bool:
     """Every motion in ``labels`` (default: all) nearest its own demonstration, in its row and its column."""
-    matrix = np.asarray(table.matrix)
-    index = range(len(table.labels)) if labels is None else [table.labels.index(label) for label in labels]
+    matrix = np.asarray(matrix, dtype=np.float64)
+    index = range(len(all_labels)) if labels is None else [all_labels.index(label) for label in labels]
     return all(np.argmin(matrix[i]) == i and np.argmin(matrix[:, i]) == i for i in index)
+
+
+def study_matrix(table: Table3File) -> np.ndarray | None:
+    """The study's Table 3 of a dtw.json (its ``human`` matrix), or None for a file written before it."""
+    human = table.human if isinstance(table.human, dict) else {}
+    return np.asarray(human["matrix"], dtype=np.float64) if "matrix" in human else None
+
+
+def margins_text(matrix: np.ndarray, labels: list[str]) -> str:
+    return ", ".join(f"{k} {v:+.2f}" for k, v in zip(labels, table3_margins(matrix), strict=True))
 
 
 def interval(k: int, n: int) -> str:
@@ -88,15 +102,28 @@ def main() -> None:
             print(f"{run}: no Table 3 ({exc})")
             continue
         tables.append(table)
-        margins = ", ".join(f"{k} {v:+.2f}" for k, v in (table.margins or {}).items())
         lost = ", ".join(f"{k} {sum(v.values())}" for k, v in (table.lost_markers or {}).items())
-        print(f"{run}: Table 3 {'held' if held(table) else 'MISSED'}; margins {margins}; lost steps {lost}")
+        study = study_matrix(table)
+        if study is None:
+            print(f"{run}: the study's Table 3: not in this dtw.json (written before version 2)")
+        else:
+            verdict = "held" if held(table.labels, study) else "MISSED"
+            print(f"{run}: the study's Table 3 {verdict}; margins {margins_text(study, table.labels)}")
+        verdict = "held" if held(table.labels, table.matrix) else "MISSED"
+        print(f"{run}: tracking table {verdict}; margins {margins_text(table.matrix, table.labels)}; lost steps {lost}")
     if not tables:
         sys.exit(f"none of the {len(runs)} runs has a readable dtw.json")
     n = len(tables)
-    print(f"Table 3 held (every motion nearest its own demonstration): {interval(sum(map(held, tables)), n)}")
-    lifts = sum(held(t, LIFTS) for t in tables)
-    print(f"the lifts nearest their own demonstrations: {interval(lifts, n)}")
+    studied = [(t.labels, m) for t in tables if (m := study_matrix(t)) is not None]
+    if studied:
+        k = sum(held(labels, m) for labels, m in studied)
+        print(f"the study's Table 3 (robot vs the mapped human) held: {interval(k, len(studied))}")
+        k = sum(held(labels, m, LIFTS) for labels, m in studied)
+        print(f"  its lifts nearest their own demonstrations: {interval(k, len(studied))}")
+    k = sum(held(t.labels, t.matrix) for t in tables)
+    print(f"tracking table (robot vs its own targets) held: {interval(k, n)}")
+    k = sum(held(t.labels, t.matrix, LIFTS) for t in tables)
+    print(f"  its lifts nearest their own demonstrations: {interval(k, n)}")
     if n < len(runs):
         print(f"{len(runs) - n} of {len(runs)} runs gave no Table 3 (see above)")
 
