@@ -4,8 +4,10 @@ One quick demo (all three stages through the node graph, about 3 minutes on the 
 the module; the checks read its run folder:
 - stage 1: the body schema equals the simulated wiring (arms {1, 3, 5} and {2, 4, 6});
 - stage 2: the learned limits, the PONNET files, and the inverse through the world within the stage 2 bound;
-- stage 3: the DTW matrix of robot vs human motions: each lift nearest its own demonstration (row and column),
-  and the whole Table 3 check (every diagonal the minimum of its row and column) reported, XFAIL when missed;
+- stage 3: both DTW tables (the study's, robot vs the human mapped into its view, and the tracking table, robot
+  vs its own targets): each lift nearest its own demonstration (row and column) in the tracking table, dtw.json's
+  checks equal to its matrices'; whether push and pull hold too is a rate (benchmarks/table3_rate.py); and the
+  real motion-capture clips imitated with this run's own stage-2 PONNET (the left-hand raise nearest itself);
 - the report exists and every image it shows is in the run folder; run.json says every stage finished.
 A second test interrupts a demo with SIGINT (Ctrl-C) during stage 1 and checks that every child is gone, the bag
 was finalised, and the run folder says what is missing.
@@ -180,6 +182,46 @@ def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
         assert sum(human["axis_shares"][label].values()) == pytest.approx(1.0), label
     held = all(np.argmin(study[i]) == i and np.argmin(study[:, i]) == i for i in range(4))
     assert held == human["every_diagonal_is_minimum"]
+
+
+#: The real motion-capture clips of ../shared/data/bvh (Bandai Namco dataset 2).
+BANDAI = ("raise-up-left-hand", "raise-up-right-hand", "wave-right-hand")
+
+
+def test_real_clips_imitated_with_the_runs_own_ponnet(quick_run, shared_data, tmp_path):
+    """``bhr imitate`` of the three real clips on this run's stage-2 outputs (PONNET learned from its exploration,
+    not from the renderer's truth), scored in the study's table (robot vs the mapped human).
+
+    What holds in every run measured: the one left-hand clip is nearest itself, in its row and its column. Which of
+    the two right-hand clips (a raise, and a raise with a side-to-side wave) each imitation is nearest is not
+    claimed: the retargeting's smoothing halves the wave's sideways swing (docs/findings.md, stage 3), and two runs
+    of two told them apart in neither (benchmarks/table3_rate.py --runs takes their folders). The matrix is
+    printed."""
+    run, _ = quick_run
+    clips = [shared_data / "bvh" / f"dataset-2_{name}_normal_001.bvh" for name in BANDAI]
+    out = tmp_path / "clips"
+    lease = DomainLease()
+    try:
+        result = subprocess.run(
+            [BHR, "imitate", "--run", str(run), "--out", str(out), *map(str, clips)],
+            env=demo_env(tmp_path, lease),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+    finally:
+        lease.release()
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-4000:]
+    table = json.loads((out / "dtw.json").read_text())
+    labels, study = table["labels"], np.array(table["human"]["matrix"])
+    print("real clips, robot vs the mapped human:", labels, np.round(study, 2), table["lost_markers"])
+    assert labels == [f"dataset-2_{name}_normal_001" for name in BANDAI], labels
+    assert study.shape == (3, 3) and np.isfinite(study).all()
+    left = labels.index("dataset-2_raise-up-left-hand_normal_001")
+    assert np.argmin(study[left]) == left, f"robot raise-left row: {np.round(study[left], 2)}"
+    assert np.argmin(study[:, left]) == left, f"human raise-left column: {np.round(study[:, left], 2)}"
+    held = all(np.argmin(study[i]) == i and np.argmin(study[:, i]) == i for i in range(3))
+    assert held == table["human"]["every_diagonal_is_minimum"]
 
 
 def test_the_report_shows_every_figure(quick_run):

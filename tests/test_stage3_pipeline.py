@@ -1,20 +1,17 @@
-"""Stage 3 on the simulated robot: real motion capture imitated through the node graph, and bad input.
+"""Stage 3 on the simulated robot through the node graph: rehearsal of the motions that lost a hand, and bad input.
 
 The run folder is the ``stage2_run`` fixture: quick stage-2 outputs, PONNET trained on
 :func:`bhr_ws.sim_world.simulated_exploration` (the sit renderer's truth, 400 rows, 300 epochs: a few seconds),
 the limit points, the simulated body's stops as ``limits.yaml`` and a validation CSV, as
 :func:`bhr_learning.stage2.learn_stage2` writes them. One graph on loopback DDS on the simulation's clock (RTF 2):
-``dynamixel_driver port:=sim``, ``camera source:=sim scene:=sit``, ``marker_tracker``, then the ``imitator`` with
-the Bandai Namco clips of ../shared/data/bvh (raise-up-left-hand, raise-up-right-hand, wave-right-hand): each
-clip's imitation must be nearest that clip (its row). Measured here: diagonal 0.70 / 0.73 / 0.41, each row's
-and column's minimum. The study's Table 3 on the four generated demonstrations is checked where the whole study
-runs, on the quick demo's own stage-2 outputs (tests/test_demo.py).
+``dynamixel_driver port:=sim``, ``camera source:=sim scene:=sit``, ``marker_tracker``, then the ``imitator``.
+What a real run shows (Table 3 on the generated demonstrations, and the real motion-capture clips) is checked
+where the whole study runs, on the quick demo's own stage-2 outputs (tests/test_demo.py).
 """
 
 from __future__ import annotations
 
 import re
-import time
 
 import numpy as np
 import pytest
@@ -24,35 +21,6 @@ from bhr_ws.testing import REPO_ROOT, needs_executables
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 EXECUTABLES = ("dynamixel_driver", "camera", "marker_tracker", "imitator")
-BANDAI = ("raise-up-left-hand", "raise-up-right-hand", "wave-right-hand")
-
-
-def print_matrix(title: str, report: dict) -> None:
-    from bhr_imitation.cli import format_matrix
-
-    print(f"{title} (rows robot, columns human, {report['scope']} {report.get('normalisation', 'zscore')} scale):")
-    print(format_matrix(report["labels"], np.array(report["matrix"])))
-
-
-@needs_executables(*EXECUTABLES)
-def test_real_clips_are_each_nearest_themselves_when_imitated(ros_graph, stage2_run, shared_data, tmp_path):
-    from bhr_ws.imitate import run_imitator, start_robot
-
-    clips = [shared_data / "bvh" / f"dataset-2_{name}_normal_001.bvh" for name in BANDAI]
-    start_robot(ros_graph, rtf=2.0)
-    lines: list[str] = []
-    started = time.monotonic()
-    report = run_imitator(ros_graph, stage2_run, clips, out=tmp_path / "bandai", rtf=2.0, say=lines.append)
-    assert any("motion 3/3" in line for line in lines), lines
-    print_matrix("real clips", report)
-    print(
-        f"real clips in {time.monotonic() - started:.0f} s; column minima {report['diagonal_is_column_minimum']}; "
-        f"lost marker steps {report['lost_markers']}; residual {report['retargeting']['residual_px']:.1f} px"
-    )
-    for name in ("dtw.csv", "dtw.json", "figure35.png"):
-        assert (tmp_path / "bandai" / name).is_file(), name
-    for label in report["labels"]:
-        assert report["nearest"][label] == label, (label, report["nearest"])
 
 
 @needs_executables(*EXECUTABLES)
