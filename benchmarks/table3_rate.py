@@ -13,8 +13,9 @@ the other arm, servo and camera timing), so no single test can check it: this sc
 
 Prints per run the margins (the smallest other entry of a motion's row or column over its diagonal entry,
 - 1: positive when it wins) and the lost-marker steps, then the count of runs where the whole Table 3 held and
-where the lifts held, each with its 95 % Wilson interval. Seeds 0-49 are for choosing settings; report fresh
-seeds (100 and up). Run: ``.venv/bin/python benchmarks/table3_rate.py --seeds 100-119 --out /tmp/table3``.
+where the lifts held, each with its 95 % Wilson interval, and the share of marker steps lost. Seeds 0-49 are for
+choosing settings; report fresh seeds (100 and up).
+Run: ``.venv/bin/python benchmarks/table3_rate.py --seeds 100-119 --out /tmp/table3``.
 """
 
 from __future__ import annotations
@@ -81,6 +82,16 @@ def margins_text(matrix: np.ndarray, labels: list[str]) -> str:
     return ", ".join(f"{k} {v:+.2f}" for k, v in zip(labels, table3_margins(matrix), strict=True))
 
 
+def marker_steps(tables: list[Table3File]) -> tuple[int, int]:
+    """Marker steps lost and marker steps scored over the runs (two markers, one per hand, at every step)."""
+    lost = seen = 0
+    for table in tables:
+        for label, counts in (table.lost_markers or {}).items():
+            lost += sum(counts.values())
+            seen += len(counts) * int((table.samples or {}).get(label, {}).get("steps", 0))
+    return lost, seen
+
+
 def interval(k: int, n: int) -> str:
     ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
     return f"{k} of {n} (95 % interval {ci.low:.2f}-{ci.high:.2f})"
@@ -124,6 +135,9 @@ def main() -> None:
     print(f"tracking table (robot vs its own targets) held: {interval(k, n)}")
     k = sum(held(t.labels, t.matrix, LIFTS) for t in tables)
     print(f"  its lifts nearest their own demonstrations: {interval(k, n)}")
+    lost, seen = marker_steps(tables)
+    share = 100 * lost / max(seen, 1)
+    print(f"marker steps lost (each hand's marker at each scored step): {lost} of {seen} ({share:.1f} %)")
     if n < len(runs):
         print(f"{len(runs) - n} of {len(runs)} runs gave no Table 3 (see above)")
 
