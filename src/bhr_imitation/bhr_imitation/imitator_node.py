@@ -31,7 +31,7 @@ from bhr_imitation.cli import format_matrix
 from bhr_imitation.features import ImitationError
 from bhr_imitation.planning import command_velocities
 from bhr_imitation.runner import SETTINGS, ImitationRunner, ImitatorParams, load_imitation, run_folders
-from bhr_imitation.table3 import human_table, write_results
+from bhr_imitation.table3 import write_results
 
 #: The motion label topic: reliable and latched, so a late recorder or test still gets the current motion.
 MOTION_QOS = QoSProfile(
@@ -164,7 +164,6 @@ class Imitator(Node):
     def _finish(self) -> None:
         runner, p, stage2 = self._runner, self._params, self._runner.stage2
         scores = runner.scores()
-        human = human_table(runner.preparation, runner.executed, scope=p.dtw_scope, normalisation=p.dtw_normalisation)
         record = write_results(
             self._out,
             runner.preparation,
@@ -177,7 +176,6 @@ class Imitator(Node):
             arms=stage2.arms.to_dict() if stage2.arms is not None else "coupled",
             rehearsal=runner.rehearsal.to_dict(),
             settings={name: getattr(p, name) for name in SETTINGS},
-            human=human,
         )
         lost = ", ".join(f"{k} {v['red']}/{v['green']}" for k, v in record.lost_markers.items())
         clamped = ", ".join(f"{k} {v['right']}/{v['left']}" for k, v in record.clamped.items())
@@ -191,7 +189,7 @@ class Imitator(Node):
             f"{p.dtw_normalisation} scale:",
             flush=True,
         )
-        print(format_matrix(runner.labels, np.array(human["matrix"])), flush=True)
+        print(format_matrix(runner.labels, np.array(record.human["matrix"])), flush=True)
         print("Tracking table, the robot (rows) vs its own targets (columns), same scale:", flush=True)
         print(format_matrix(runner.labels, scores.matrix), flush=True)
         finish(self)

@@ -33,7 +33,7 @@ from bhr_imitation.dtw import NORMALISATIONS, SCOPES, dtw, dtw_matrix, normalise
 from bhr_imitation.execution import ExecutedTrajectory
 from bhr_imitation.features import COLOURS, FEATURES
 from bhr_imitation.planning import Demonstration, Preparation
-from bhr_imitation.retarget import ImitationPlan, apply_affine_2d
+from bhr_imitation.retarget import ImitationPlan
 
 __all__ = [
     "FIGURES",
@@ -137,17 +137,10 @@ def human_in_robot_view(preparation: Preparation) -> list[np.ndarray]:
     (``preparation.size_fit``); nothing else: no smoothing, no workspace clamping, no size map from what the robot
     saw. These are the columns of the study's Table 3.
     """
-    affine = preparation.retargeting.affine
     gain, offset, _ = preparation.size_fit
-    out = []
-    for demo in preparation.demonstrations:
-        features = demo.hands.features()
-        hands = [
-            np.column_stack([apply_affine_2d(affine, hand[:, :2]), gain * hand[:, 2] + offset])
-            for hand in (features[:, :3], features[:, 3:])
-        ]
-        out.append(np.hstack(hands))
-    return out
+    fit = dataclasses.replace(preparation.retargeting, size_gain=gain, size_offset=offset)
+    features = [demo.hands.features() for demo in preparation.demonstrations]
+    return [np.hstack([fit.map_hand(f[:, :3]), fit.map_hand(f[:, 3:])]) for f in features]
 
 
 def axis_shares(robot: np.ndarray, human: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -168,8 +161,10 @@ def human_table(
     *,
     scope: str = "pooled",
     normalisation: str = "common",
+    columns: Sequence[np.ndarray] | None = None,
 ) -> dict[str, Any]:
-    """The study's Table 3: the robot's observed trajectories (rows) against :func:`human_in_robot_view` (columns).
+    """The study's Table 3: the robot's observed trajectories (rows) against :func:`human_in_robot_view` (columns;
+    ``columns`` when the caller has them already).
 
     Returns dtw.json's ``human`` object: ``columns`` (:data:`HUMAN_COLUMNS`), ``scope``, ``normalisation``, the
     ``matrix``, its :func:`table3_checks` and ``axis_shares`` (per motion, each feature's share of the cost of the
@@ -177,7 +172,8 @@ def human_table(
     """
     labels = [d.label for d in preparation.demonstrations]
     robot = [e.features for e in executed]
-    scores = score_imitation(robot, human_in_robot_view(preparation), labels, scope=scope, normalisation=normalisation)
+    human = human_in_robot_view(preparation) if columns is None else columns
+    scores = score_imitation(robot, human, labels, scope=scope, normalisation=normalisation)
     shares = [
         axis_shares(r, h, p)
         for r, h, p in zip(scores.robot_normalised, scores.human_normalised, scores.paths, strict=True)
@@ -549,7 +545,8 @@ def write_results(
 ) -> Table3File:
     """Write ``dtw.csv``, ``trajectory_<label>.csv`` per motion, Figures 35-37 and ``dtw.json`` into ``out``.
 
-    ``run`` and ``extra``: see :meth:`Table3File.build`. Returns what ``dtw.json`` holds.
+    ``scores`` is the tracking table; the study's (:func:`human_table`) is made here, with the same scope and
+    normalisation. ``run`` and ``extra``: see :meth:`Table3File.build`. Returns what ``dtw.json`` holds.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -567,7 +564,8 @@ def write_results(
         path = out / f"trajectory_{_safe(label)}.csv"
         files["trajectories"][label] = str(_write_trajectory(path, demo, plan, run_, human))
     files["figures"] = [str(p) for p in plot_figures(out, scores)]
-    record = Table3File.build(preparation, executed, scores, files=files, extra=extra, **run)
+    human = human_table(preparation, executed, scope=scores.scope, normalisation=scores.normalisation, columns=mapped)
+    record = Table3File.build(preparation, executed, scores, files=files, extra=extra, human=human, **run)
     record.write(out / "dtw.json")
     return record
 

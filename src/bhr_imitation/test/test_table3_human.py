@@ -117,7 +117,7 @@ def test_the_study_table_in_dtw_json_is_recomputed_from_the_saved_trajectories(d
     ]
     scores = score_imitation([e.features for e in executed], [p.targets for p in prep.plans], prep.labels)
     out = tmp_path / "out"
-    write_results(out, prep, executed, scores, human=human_table(prep, executed))
+    write_results(out, prep, executed, scores)
     record = Table3File.read(out)
     robot, human = [], []
     for label in prep.labels:
