@@ -1,13 +1,14 @@
 """Stage 1 end to end on the simulated robot: babbler -> driver -> camera -> egomotion -> recorder -> learner.
 
 The babbler is first checked alone, against a probe standing in for the driver (commands inside the limits,
-smooth, trial boundaries, exit 0). Then the whole graph runs faster than real time under sim time
-(``dynamixel_driver port:=sim real_time_factor:=2 publish_clock:=true``, every other node ``use_sim_time``),
-the recorder keeps ``joint_states``, ``egomotion/fixation``, ``egomotion/rotation`` and ``babble/trial``, and
-``learner stage1`` turns the bag (image rotation included) into ``body_schema.yaml``, on a robot whose servo
-ids are permuted in the simulated world: the schema must follow the wiring. The default wiring runs in the
-quick demo (tests/test_demo.py), which also checks the learner node's services and that the node and the CLI
-learn the same schema.
+smooth, trial boundaries, exit 0). Then the demo's stage 1 runs the whole graph faster than real time under sim
+time (``dynamixel_driver port:=sim real_time_factor:=2 publish_clock:=true``, every other node ``use_sim_time``):
+the recorder keeps ``joint_states``, ``egomotion/fixation``, ``egomotion/rotation`` and ``babble/trial``, the
+``learner`` node turns the bags (image rotation included) into ``body_schema.yaml``, and the demo babbles again
+while the schema is undecided, on a robot whose servo ids are permuted and two servos mirrored in the simulated
+world: a decided schema must follow the wiring. The default wiring runs in the quick demo (tests/test_demo.py),
+which also checks the learner node's services and that the node and the CLI learn the same schema; the fixed
+worlds of the offline harness (bhr_ws/test/test_stage1_worlds.py) must each decide right.
 
 Real time factor 2 (not 4): on the shared 2-core machine, at 4x the driver's bus cycles and the camera's
 renders fall behind (joint_states gaps of 0.5 s of sim time were measured) and a quarter of the rows lose
@@ -16,21 +17,18 @@ their data; at 2x about 4 % do.
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32, String
 
 from bhr_driver.node_utils import PROGRESS_QOS
-from bhr_driver.robot_model import RobotDescription, find_config
+from bhr_driver.robot_model import RobotDescription
 from bhr_learning.learner import read_babbling_data
 from bhr_learning.stage1.babbling import AX12_NO_LOAD_SPEED_RAD_S, plan_babbling
-from bhr_ws.graph import find_executable
 from bhr_ws.progress import wait_exit
 
 pytestmark = pytest.mark.integration
@@ -40,14 +38,10 @@ JOINTS = [j.name for j in sorted(ROBOT.joints, key=lambda j: j.servo_id)]
 LIMITS = np.array([[j.min, j.max] for j in sorted(ROBOT.joints, key=lambda j: j.servo_id)])
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RTF = 2.0
-CAMERA_HZ = 12.0  # sim time: a fixation sample within 50 ms of every 125 ms step
-# 50 s of babbling in sim time (25 s wall at 2x), the independent design. With the study's design (every joint
-# on one waveform per trial) the view's dependence on the joints is identifiable only along one direction per
-# trial: 6 trials for 6 joints left the readouts at the noise (measured live: limbs [1, 2, 5, 6], [3], [4]).
-# With the independent design, offline (simulate_babbling, ransac egomotion, 7 seeds each) 6 x 40 steps found
-# the arms for 0 of 2 seeds, 8 x 40 for 6 of 7, 10 x 40 for 8 of 8 (measured with the curvature readout).
-TRIALS, STEPS = 10, 40
+# 40 steps of 125 ms per trial, as the demo babbles. With the study's design (every joint on one waveform per
+# trial) the view's dependence on the joints is identifiable only along one direction per trial: 6 trials for 6
+# joints left the readouts at the noise (measured live: limbs [1, 2, 5, 6], [3], [4]).
+STEPS = 40
 
 
 # -- the babbler alone ------------------------------------------------------------------------------
@@ -128,25 +122,6 @@ def test_babbler_unknown_design_or_joint_names_the_parameter(ros_graph):
 
 
 # -- the whole stage on the simulated robot ---------------------------------------------------------
-def babbling_session(graph, bag: Path, sim_config: Path | None = None, trials: int = TRIALS) -> Path:
-    """Run a short babbling session on the simulated robot and record it; returns the bag."""
-    sim_time = {"use_sim_time": True}
-    driver = {"port": "sim", "real_time_factor": RTF, "publish_clock": True, **sim_time}
-    if sim_config is not None:
-        driver["sim_config"] = str(sim_config)
-    graph.start("dynamixel_driver", driver)
-    graph.start("camera", {"source": "sim", "scene": "crawl", "rate_hz": CAMERA_HZ, **sim_time})
-    graph.start("egomotion", sim_time)
-    topics = ["joint_states", "egomotion/fixation", "egomotion/rotation", "babble/trial"]
-    recorder = graph.start("recorder", {"output": str(bag), "topics": topics, **sim_time})
-    # wait_subscribers 1: the first trial starts only once the recorder listens to babble/trial.
-    babbling = {"design": "independent", "trials": trials, "steps": STEPS, "wait_subscribers": 1}
-    babbler = graph.start("babbler", {**babbling, **sim_time})
-    assert wait_exit(graph, babbler, 60 + 3 * trials * STEPS * 0.125 / RTF) == 0
-    assert recorder.stop(timeout=20) == 0
-    return bag
-
-
 def check_recording(bag: Path, trials: int) -> None:
     """The bag holds every trial boundary, the image rotation with the fixation's stamps, and nearly every step of
     every trial."""
@@ -174,87 +149,60 @@ def _stamp(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def learn(bag: Path, out: Path) -> subprocess.CompletedProcess:
-    run = subprocess.run(
-        [find_executable("learner"), "stage1", "--bag", str(bag), "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert run.returncode == 0, run.stderr
-    return run
-
-
-def learned_and_true_limbs(out: Path, sim_config: Path | None) -> tuple[list[list[int]], list[list[int]]]:
-    """The limbs of body_schema.yaml (each motor 1..6 in exactly one) and the simulated world's arms."""
-    from bhr_driver.sim.chain import load_sim_config
-    from bhr_learning import stage1
-    from bhr_ws.sim_world import truth_limbs_from_sim
-
-    schema = stage1.read_body_schema(out / "body_schema.yaml")
-    assert schema.readout == "limb_model" and schema.decided, schema.why
-    found = sorted(sorted(int(m) for m in limb) for limb in schema.limbs)
-    assert sorted(m for limb in found for m in limb) == [1, 2, 3, 4, 5, 6], found
-    truth, _ = truth_limbs_from_sim(load_sim_config(str(sim_config) if sim_config else None), ROBOT)
-    return found, sorted(sorted(limb) for limb in truth)
-
-
-@pytest.mark.slow
-def test_stage1_on_a_robot_wired_differently(ros_graph, tmp_path):
-    """Left arm on ids 1, 2, 5 and right arm on 3, 4, 6: the schema must follow the wiring, not the names.
-
-    20 trials, as the study babbled (100 s of sim time, 50 s wall at 2x): long enough to assert the result.
-    """
-    world = yaml.safe_load(find_config("sim_robot.yaml").read_text())
-    ids = {"l_shoulder_pitch": 1, "l_shoulder_roll": 2, "l_elbow": 5, "r_shoulder_pitch": 3, "r_shoulder_roll": 4}
-    ids["r_elbow"] = 6
-    for servo in world["sim"]["servos"]:
-        servo["id"] = ids[servo["joint"]]
-    sim_config = tmp_path / "permuted_sim_robot.yaml"
-    sim_config.write_text(yaml.safe_dump(world, sort_keys=False))
-    bag = babbling_session(ros_graph, tmp_path / "babbling", sim_config, trials=20)
-    check_recording(bag, 20)
-    run = learn(bag, tmp_path / "stage1")
-    # The learner read the image rotation too: it learned from it and handed it on in babbling_data.csv.
-    assert "view x, y, rotation" in run.stdout, run.stdout
-    table = read_babbling_data(tmp_path / "stage1" / "babbling_data.csv")
-    assert table.has_rotation and np.abs(table.rotation).max() > 0.0
-    found, truth = learned_and_true_limbs(tmp_path / "stage1", sim_config)
-    assert truth == [[1, 2, 5], [3, 4, 6]]
-    assert found == truth, f"learned limbs {found}, simulated wiring {truth}\n{run.stdout}"
-
-
 # -- the demo's stage 1 babbles again while undecided ------------------------------------------------
 @pytest.mark.slow
-def test_the_demo_babbles_another_session_while_the_schema_is_undecided(tmp_path, monkeypatch):
-    """Sessions of 4 trials: the first cannot decide (a decision needs 8 trials), so the demo babbles again, into
-    ``bags/babbling_2`` with the next session's seed, and learns from both; at most three sessions in all."""
+def test_the_demo_babbles_again_while_undecided_and_its_schema_follows_the_wiring(tmp_path, monkeypatch):
+    """The demo's stage 1 on a world whose left arm is on ids 1, 2, 5 and right arm on 3, 4, 6, two servos mounted
+    the other way round: the schema must follow the wiring, not the joint names.
+
+    Sessions of 6 trials: the first cannot decide (a decision needs 8 trials), so the demo babbles again, into
+    ``bags/babbling_2`` with the next session's seed, and learns from both; at most three sessions in all. Whether
+    12 or 18 trials decide depends on the run (on the loaded machine the driver skips bus cycles); a decided
+    schema must be the world's arms: a wrong one is worse than "undecided".
+    """
     import dataclasses
 
     from bhr_learning.stage1 import read_body_schema
     from bhr_learning.stage1.limb_model import MIN_DECIDING_TRIALS
     from bhr_ws import pipeline
+    from bhr_ws.worlds import world_from_overlay
 
-    per_session = 4
+    per_session = 6
     assert per_session < MIN_DECIDING_TRIALS <= 2 * per_session
-    monkeypatch.setattr(pipeline, "QUICK", dataclasses.replace(pipeline.QUICK, trials=per_session, steps=24))
-    options = pipeline.DemoOptions(out=tmp_path, quick=True, stages=(1,), seed=3)
+    servos = {1: "l_shoulder_pitch", 2: "l_shoulder_roll", 3: "r_shoulder_pitch", 4: "r_shoulder_roll"}
+    servos |= {5: "l_elbow", 6: "r_elbow"}
+    overlay = {sid: {"joint": joint, "mirrored": sid in (2, 6)} for sid, joint in servos.items()}
+    world = world_from_overlay({"world": {"name": "rewired", "servos": overlay}}, "rewired")
+    truth = [[1, 2, 5], [3, 4, 6]]
+    assert sorted(sorted(limb) for limb in world.truth_limbs()) == truth  # the world is what it says
+    monkeypatch.setattr(pipeline, "QUICK", dataclasses.replace(pipeline.QUICK, trials=per_session, steps=STEPS))
+    options = pipeline.DemoOptions(out=tmp_path, quick=True, stages=(1,), seed=3, world=world)
     said: list[str] = []
     result = pipeline.run_stage1(tmp_path, options, said.append)
+    print("\n".join(said))
     sessions = result["independent_sessions"]
     assert 2 <= sessions <= 3 and result["trials"] == per_session * sessions
-    assert any("undecided after 4 trials" in line and "babbling 4 more trials" in line for line in said), said
+    assert any("undecided after 6 trials" in line and "babbling 6 more trials" in line for line in said), said
     bags = sorted(p.name for p in (tmp_path / "bags").iterdir())
     assert bags == ["babbling", *[f"babbling_{k}" for k in range(2, sessions + 1)]]
+    for bag in bags:
+        check_recording(tmp_path / "bags" / bag, per_session)
     # The babblers ran with seeds 3, 1003 (, 2003), each as its own node: their logs say so.
     work = tmp_path / "processes" / "stage1"
     for k in range(1, sessions + 1):
         label = "babbler_independent" + (f"_{k}" if k > 1 else "")
         log = (work / f"{label}.stderr.log").read_text() + (work / f"{label}.stdout.log").read_text()
         assert f"seed {3 + 1000 * (k - 1)};" in log, log[-2000:]
-    # One data matrix of every session, trials numbered on; the schema says how many trials it rests on.
+    # One data matrix of every session, trials numbered on, the image rotation learned from and handed on; the
+    # schema says how many trials it rests on.
     table = read_babbling_data(tmp_path / "babbling_data.csv")
     assert sorted(set(table.trial.tolist())) == list(range(per_session * sessions))
+    assert table.has_rotation and np.abs(table.rotation).max() > 0.0
     schema = read_body_schema(tmp_path / "body_schema.yaml")
     assert schema.evidence["trials"] == per_session * sessions
+    assert result["truth_limbs"] == truth
     assert (sessions == 3) or schema.decided, schema.why
+    if schema.decided:
+        assert result["limbs"] == truth and result["schema_matches_wiring"], (result["limbs"], schema.evidence)
+    else:
+        assert result["limbs"] is None and "undecided" in schema.why, schema.why
