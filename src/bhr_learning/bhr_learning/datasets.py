@@ -42,6 +42,7 @@ __all__ = [
     "align",
     "babbling_dataset",
     "exploration_dataset",
+    "exploration_visibility",
     "marker_trajectories",
 ]
 
@@ -315,14 +316,24 @@ def _stamped_series(
 
 
 def _marker_frames(
-    reader: BagReader, topic: str, colours: Sequence[str], time_source: str, report: DatasetReport
+    reader: BagReader,
+    topic: str,
+    colours: Sequence[str],
+    time_source: str,
+    report: DatasetReport,
+    lost_frames: bool = False,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Frame times and, per colour, ``[x, y, s]`` per frame (NaN where that colour was not seen)."""
+    """Frame times and, per colour, ``[x, y, s]`` per frame (NaN where that colour was not seen).
+
+    ``lost_frames``: a frame whose markers were all lost (only REMOVE messages, the tracker's "lost") is a frame
+    too; by default only frames with at least one marker seen are.
+    """
     frames: dict[int, dict[str, tuple[float, float, float]]] = {}
     frame_time: dict[int, int] = {}
     for raw, msg in _decoded(reader, topic, report):
         stamp = _stamp(msg)
-        if int(msg.action) != 0:  # ImageMarker.ADD; REMOVE carries no observation
+        removed = lost_frames and int(msg.action) == 1 and msg.ns in colours  # ImageMarker.REMOVE: lost
+        if int(msg.action) != 0 and not removed:  # ImageMarker.ADD; REMOVE carries no observation
             report.skipped_messages[f"on {topic} with action other than ADD"] += 1
             continue
         if msg.ns not in colours:
@@ -330,6 +341,8 @@ def _marker_frames(
             continue
         seen = frames.setdefault(stamp, {})
         frame_time.setdefault(stamp, stamp if time_source == "header" else raw.timestamp)
+        if removed:
+            continue
         if msg.ns in seen:
             report.skipped_messages[f"on {topic}: a second {msg.ns} marker in one frame (first kept)"] += 1
             continue
@@ -552,6 +565,51 @@ def exploration_dataset(
         blocks = [q, load, *(features[c] for c in colours)]
         report.notes.append(f"{len(frame_t)} frames with markers, alignment {alignment.describe()}")
         return _finish(report, frame_t, blocks, missing, columns, np.zeros(len(frame_t), dtype=np.int64))
+    finally:
+        if owned:
+            reader.close()
+
+
+def exploration_visibility(
+    bag: str | Path | BagReader,
+    *,
+    joint_names: Sequence[str] | None = None,
+    colours: Sequence[str] = ("red", "green"),
+    alignment: Alignment = Alignment("nearest", 0.05),
+    joint_topic: str = "joint_states",
+    marker_topic: str = "markers",
+    namespace: str = "/",
+    time_source: str = "header",
+) -> Dataset:
+    """Which poses lost which hand: per camera frame with joint states, the joint angles and, per colour, 1.0
+    where the marker was seen and 0.0 where it was lost (the tracker's REMOVE, or no message for it in the frame).
+
+    Frames whose markers were all lost count (unlike :func:`exploration_dataset`, which keeps only the frames
+    that saw every marker); rows drop only where a joint state is missing.
+
+    Returns
+    -------
+    Dataset
+        Columns ``[*joint_names, seen_<colour>...]``.
+    """
+    _choice("time source", time_source, TIME_SOURCES)
+    names = list(joint_names) if joint_names is not None else _default_joint_names()
+    reader, owned = _open(bag)
+    try:
+        report = DatasetReport(reader.path, "stage 2 visibility")
+        jt, mt = _topic(joint_topic, namespace), _topic(marker_topic, namespace)
+        _require(
+            reader,
+            [jt, mt],
+            {jt: ("sensor_msgs/msg/JointState",), mt: ("visualization_msgs/msg/ImageMarker",)},
+        )
+        series = _joint_series(reader, jt, names, time_source, report)
+        frame_t, features = _marker_frames(reader, mt, colours, time_source, report, lost_frames=True)
+        q, missing = _joint_columns(series, frame_t, alignment, jt, "position")
+        seen = [(~np.isnan(features[c]).any(axis=1)).astype(np.float64)[:, None] for c in colours]
+        report.notes.append(f"{len(frame_t)} camera frames, alignment {alignment.describe()}")
+        columns = [*names, *(f"seen_{c}" for c in colours)]
+        return _finish(report, frame_t, [q, *seen], missing, columns, np.zeros(len(frame_t), dtype=np.int64))
     finally:
         if owned:
             reader.close()

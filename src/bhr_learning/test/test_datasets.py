@@ -13,6 +13,7 @@ from bhr_learning.datasets import (
     align,
     babbling_dataset,
     exploration_dataset,
+    exploration_visibility,
     marker_trajectories,
 )
 
@@ -262,6 +263,32 @@ def test_stage2_joints_loads_and_marker_features(tmp_path):
     wrong = "topic /joint_states is sensor_msgs/msg/JointState; expected visualization_msgs/msg/ImageMarker"
     with pytest.raises(DatasetError, match=wrong):
         exploration_dataset(tmp_path / "e", joint_names=NAMES, marker_topic="joint_states")
+
+
+def test_visibility_counts_every_frame_and_each_lost_marker(tmp_path):
+    """Frame 0 sees both; 1: red reported lost; 2: both lost (only REMOVE messages); 3: no green message at all;
+    4: no joint state within the tolerance (dropped). Frames 1-3 are not in the stage-2 dataset."""
+    b = BagBuilder(tmp_path / "v")
+    for k in range(40):  # joint states every 10 ms up to 390 ms
+        t = SEC + k * 10 * MS
+        b.add("/joint_states", "sensor_msgs/msg/JointState", t, joint_state(t, [k, -k], [0.0, 0.0]))
+    remove = 1  # ImageMarker.REMOVE
+    frames = {0: ("add", "add"), 1: ("remove", "add"), 2: ("remove", "remove"), 3: ("add", None), 4: ("add", "add")}
+    for f, actions in frames.items():
+        t = SEC + f * 100 * MS
+        for colour, action in zip(("red", "green"), actions, strict=True):
+            if action is not None:
+                message = marker(t, colour, 10.0, 20.0, 5.0, action=0 if action == "add" else remove)
+                b.add("/markers", "visualization_msgs/msg/ImageMarker", t + MS, message)
+    bag = b.close()
+    seen = exploration_visibility(bag, joint_names=NAMES, alignment=Alignment("nearest", 0.005))
+    assert seen.columns == ("j1", "j2", "seen_red", "seen_green")
+    np.testing.assert_array_equal(seen.data, [[0, 0, 1, 1], [10, -10, 0, 1], [20, -20, 0, 0], [30, -30, 1, 0]])
+    assert (
+        seen.report.candidates == 5
+        and seen.report.missing["no /joint_states position of j1 (nearest within 0.005 s)"] == 1
+    )
+    assert len(exploration_dataset(bag, joint_names=NAMES, alignment=Alignment("nearest", 0.005))) == 1
 
 
 def test_stage3_trajectories_by_segment(tmp_path):

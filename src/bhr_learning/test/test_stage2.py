@@ -28,6 +28,7 @@ from bhr_learning.stage2 import (
 from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, read_limit_points
 from bhr_learning.stage2.limits import LearnedLimits, write_limits
 from bhr_learning.stage2.stops import StopEvidence
+from bhr_learning.stage2.visibility import read_visibility
 from bhr_perception.scene import SitGeometry, sit_camera
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -155,6 +156,8 @@ def test_summary_counts_and_files(learned):
         "ponnet_learning_curves.png",
         "ponnet_forward_predictions.png",
         "ponnet_workspace.png",
+        "visibility.csv",
+        "visibility.png",
     ):
         assert (out / name).is_file(), name
     assert json.loads((out / "stage2_summary.json").read_text())["samples"] == samples
@@ -165,6 +168,11 @@ def test_summary_counts_and_files(learned):
     np.testing.assert_allclose(all_rows[:, :6], joints, atol=1e-6)
     # The held-out rows are rows of the data (joints written with 6 decimals).
     assert np.abs(joints[:, None, :] - rows[None, :, :6]).max(axis=2).min(axis=0).max() < 1e-5
+    # Every frame saw both hands here: the visibility data say so, pose by pose.
+    assert samples["visibility"] == {"frames": 240, "seen": {"red": 240, "green": 240}}
+    visibility = read_visibility(out / "visibility.csv")
+    assert visibility.joint_names == tuple(NAMES) and visibility.colours == ("red", "green")
+    np.testing.assert_allclose(visibility.poses, joints, atol=1e-6)
     # limits.yaml in the run folder is part of the summary.
     assert summary["limits"]["r_elbow"] == {
         "min_deg": -52.0,

@@ -3,8 +3,9 @@
 :func:`learn_stage2` (``learner stage2 --bag BAG --out DIR`` and the learner node's service) reads the
 exploration bag through :func:`bhr_learning.datasets.exploration_dataset`, fits PONNET forward and inverse
 (:func:`bhr_learning.stage2.ponnet.fit_both`) and writes into the run folder the models and their sidecars,
-``ponnet_validation.csv`` (the held-out rows), ``exploration_samples.csv`` (every row learned from), the
-figures, ``limit_points.yaml`` and ``stage2_summary.json`` (:class:`Stage2Summary`, its typed reader/writer).
+``ponnet_validation.csv`` (the held-out rows), ``exploration_samples.csv`` (every row learned from),
+``visibility.csv`` (which poses lost which hand, :mod:`bhr_learning.stage2.visibility`), the figures,
+``limit_points.yaml`` and ``stage2_summary.json`` (:class:`Stage2Summary`, its typed reader/writer).
 :func:`reprojection_errors` and :func:`error_stats` score an inverse through the world.
 
 Design: docs/design.md, "Stage 2: exploration, learned limits, PONNET".
@@ -24,6 +25,7 @@ import numpy as np
 from bhr_learning.datasets import Alignment, exploration_dataset
 from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, robot_limit_points, write_limit_points
 from bhr_learning.stage2.limits import LearnedLimits, read_limits
+from bhr_learning.stage2.visibility import VISIBILITY_FILE, plot_visibility, visibility_from_bag, write_visibility
 
 __all__ = [
     "MIN_SAMPLES",
@@ -62,7 +64,8 @@ class Stage2Summary:
     joint_names, features : list of str
         PONNET's joint columns and marker features.
     samples : dict
-        ``frames``, ``kept``, ``train``, ``validation`` and ``dropped`` (reason -> frames).
+        ``frames``, ``kept``, ``train``, ``validation``, ``dropped`` (reason -> frames) and ``visibility``
+        (frames with joint states, and per colour how many saw that marker).
     config : dict
         ``hidden``, ``epochs``, ``seed``, ``val_fraction``, ``inverse``.
     validation : dict
@@ -336,6 +339,11 @@ def learn_stage2(
         str(ponnet_plots.plot_workspace(markers, out / "ponnet_workspace.png", predicted=forward.predict(joints))),
     ]
 
+    # Which poses lost which hand, every frame with joint states (the visibility model's data, stage 3 fits it).
+    visibility = visibility_from_bag(bag, names, alignment=alignment, namespace=namespace)
+    files["visibility"] = str(write_visibility(visibility, out / VISIBILITY_FILE))
+    files["figures"].append(str(plot_visibility(visibility, forward.predict(visibility.poses), out / "visibility.png")))
+
     points = robot_limit_points(markers[:, 0:3], markers[:, 3:6])
     files["limit_points"] = str(write_limit_points(points, out / "limit_points.yaml", source=str(bag)))
 
@@ -360,6 +368,7 @@ def learn_stage2(
             "train": len(train_rows),
             "validation": len(val_rows),
             "dropped": {reason: n for reason, n in sorted(report.missing.items())},
+            "visibility": visibility.counts(),
         },
         config={
             "hidden": hidden,
