@@ -144,6 +144,23 @@ def write_stage3(run: Path) -> None:
                 for label in [*LABELS, "mean"]
             },
         },
+        extra={
+            "visibility": {
+                "source": "visibility.csv (stage 2)",
+                "weight": 1.0,
+                "hands": {
+                    "red": {
+                        "joints": ["r_shoulder_pitch", "r_shoulder_roll", "r_elbow"],
+                        "frames": 800,
+                        "hidden": 228,
+                        "bandwidth": 0.2,
+                        "cv": {"folds": 5, "accuracy": 0.81, "base_accuracy": 0.72},
+                    }
+                },
+                "planned_hidden_steps": {label: {"red": 3, "green": 0} for label in LABELS},
+                "lost_steps_first_pass": {label: {"red": 5, "green": 0} for label in LABELS},
+            }
+        },
     ).write(run / "dtw.json")
     rows = [",".join(["", *LABELS])] + [",".join([lab, *map(str, r)]) for lab, r in zip(LABELS, matrix, strict=True)]
     (run / "dtw.csv").write_text("\n".join(rows) + "\n")
@@ -255,8 +272,11 @@ def test_full_run_shows_every_figure_and_the_studys_numbers(full_run):
         assert (full_run / src).is_file(), f"<img src={src!r}> does not resolve"
     expected = [f"stage1_sweep/figure{n}.png" for n in (14, 28, 29, 32, 33, 34)]
     expected += ["ponnet_learning_curves.png", "ponnet_workspace.png", "ponnet_forward_predictions.png"]
-    expected += [f"figure{n}.png" for n in (35, 36, 37)]
+    expected += [*(f"figure{n}.png" for n in (35, 36, 37)), "visibility.png"]
     assert set(expected) <= set(parsed.images), set(expected) - set(parsed.images)
+    # The visibility model beside Table 3: each hand's fit, and per motion what it expected against what was lost.
+    assert "r_shoulder_pitch, r_shoulder_roll, r_elbow" in page and "228 of 800" in page, "visibility hands table"
+    assert "red 3, green 0" in page and "red 5, green 0" in page
     for title in ("Figure 14", "Figure 28", "Figure 29", "Figure 31", "Figure 32", "Figure 33", "Figure 34"):
         assert title in page, title
     for title in ("Figure 35", "Figure 36", "Figure 37", "Table 1", "Table 2", "Table 3"):

@@ -70,6 +70,8 @@ EXPECTED: dict[str, list[str]] = {
         "ponnet_learning_curves.png",
         "ponnet_forward_predictions.png",
         "ponnet_workspace.png",
+        "visibility.csv",
+        "visibility.png",
         "stage2_summary.json",
         "stage2_check.json",
     ],

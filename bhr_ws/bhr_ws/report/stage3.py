@@ -184,6 +184,7 @@ def _table3(run: RunFolder, read: DtwTable | None) -> Markup:
     ]
     if t3 is not None:  # dtw.csv holds the matrix only
         body += _dtw_json_parts(t3, rows, cols)
+        body += _visibility_parts(run, t3, rows)
     return block("Table 3: DTW of robot vs human motions", shows, study_text, ours, verdict, body, anchor="table-3")
 
 
@@ -246,6 +247,7 @@ def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[An
         "nearest",
         "diagonal_is_row_minimum",
         "diagonal_is_column_minimum",
+        "visibility",
         *(k for k, _, _ in per_motion),
     }
     rest = [[k, short(v)] for k, v in t3.to_dict().items() if k not in used and not k.startswith("matrix_")]
@@ -284,6 +286,54 @@ def _human_table(t3: Table3File, rows: list[str], cols: list[str]) -> list[Any]:
             tag("h4", "Each axis's share of the study table's cost (each motion against its own demonstration)"),
             table(["motion", *features], share_rows, cls="kv"),
         ]
+    return body
+
+
+def _visibility_parts(run: RunFolder, t3: Table3File, rows: list[str]) -> list[Any]:
+    """dtw.json's ``visibility``: stage 2's visibility model, what it expected of each plan, what was lost, and the
+    figure of the explored poses seen and hidden per hand (visibility.png)."""
+    record = t3.extra.get("visibility")
+    body: list[Any] = [tag("h4", "Which poses hide a hand: stage 2's visibility model")]
+    if not isinstance(record, dict):
+        return [*body, tag("p", "This dtw.json has no visibility record (written before stage 3 used the model).")]
+    hands = record.get("hands") or {}
+    body.append(
+        tag(
+            "p",
+            f"Source: {record.get('source')}; weight {record.get('weight')} (0 = not used in planning). Per hand a "
+            "kernel classifier over the joints of the limb that moves it, learned from the exploration's frames "
+            "(bhr_learning.stage2.visibility).",
+            cls="note",
+        )
+    )
+    if hands:
+        body.append(
+            table(
+                ["hand", "joints", "frames hidden", "bandwidth", "held-out accuracy", "majority rule"],
+                [
+                    [
+                        colour,
+                        ", ".join(hand.get("joints", [])),
+                        f"{hand.get('hidden')} of {hand.get('frames')}",
+                        num(as_float(hand.get("bandwidth")), 2),
+                        num(as_float((hand.get("cv") or {}).get("accuracy")), 2),
+                        num(as_float((hand.get("cv") or {}).get("base_accuracy")), 2),
+                    ]
+                    for colour, hand in hands.items()
+                ],
+                cls="kv",
+            )
+        )
+    planned, lost = record.get("planned_hidden_steps") or {}, record.get("lost_steps_first_pass") or {}
+    if planned or lost:
+        body.append(
+            table(
+                ["motion", "steps the model expected hidden (red / green)", "steps lost in the first pass"],
+                [[label, _per_label(planned, label), _per_label(lost, label)] for label in rows],
+                cls="kv",
+            )
+        )
+    body.append(image(run, "visibility.png", "2", "Explored poses, seen and hidden, per hand"))
     return body
 
 

@@ -176,6 +176,7 @@ class Imitator(Node):
             arms=stage2.arms.to_dict() if stage2.arms is not None else "coupled",
             rehearsal=runner.rehearsal.to_dict(),
             settings={name: getattr(p, name) for name in SETTINGS},
+            extra={"visibility": runner.visibility_record()},
         )
         lost = ", ".join(f"{k} {v['red']}/{v['green']}" for k, v in record.lost_markers.items())
         clamped = ", ".join(f"{k} {v['right']}/{v['left']}" for k, v in record.clamped.items())

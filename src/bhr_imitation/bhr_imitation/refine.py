@@ -2,13 +2,15 @@
 
 :class:`PonnetInverseModel` turns target marker features into joint angles: the inverse (coupled, or per limb
 with the arms decoupled), clamped to the joint limits, then refined by gradient steps through PONNET forward
-(size errors weighed down, limbs kept near poses where stage 2 saw the hands and, after a rehearsal, away from
-poses where a hand was lost). Why: docs/design.md, "Stage 3: imitation".
+(size errors weighed down, limbs kept near poses where stage 2 saw the hands, away from poses where stage 2's
+visibility model expects a hand to be hidden and, after a rehearsal, away from poses where a hand was lost). Why:
+docs/design.md, "Stage 3: imitation".
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -16,7 +18,16 @@ import numpy as np
 from bhr_imitation.arms import ArmAssignment, copy_frozen
 from bhr_imitation.features import COLOURS, FEATURES, ImitationError
 
-__all__ = ["AVOID_RADIUS", "AVOID_WEIGHT", "SEEN_RADIUS", "SEEN_WEIGHT", "SIZE_WEIGHT", "PonnetInverseModel"]
+__all__ = [
+    "AVOID_RADIUS",
+    "AVOID_WEIGHT",
+    "HIDDEN_LOGIT",
+    "HIDDEN_WEIGHT",
+    "SEEN_RADIUS",
+    "SEEN_WEIGHT",
+    "SIZE_WEIGHT",
+    "PonnetInverseModel",
+]
 
 
 #: Weight of the size errors against x and y in the inverse's refinement (docs/design.md, "Stage 3: imitation").
@@ -29,6 +40,11 @@ SEEN_WEIGHT = 10.0
 #: with this weight (:mod:`bhr_imitation.rehearsal`).
 AVOID_RADIUS = 0.15
 AVOID_WEIGHT = 100.0
+#: From the first pass on, the refinement pays ``HIDDEN_WEIGHT * max(0, logit P(hidden) - HIDDEN_LOGIT)**2`` per
+#: step and hand, P(hidden) from stage 2's visibility model (:mod:`bhr_learning.stage2.visibility`); a pose the
+#: model calls hidden (P > 0.5) is one whose logit is above HIDDEN_LOGIT = 0 (docs/design.md, "Stage 3: imitation").
+HIDDEN_LOGIT = 0.0
+HIDDEN_WEIGHT = 1.0
 
 
 class PonnetInverseModel:
@@ -55,6 +71,12 @@ class PonnetInverseModel:
         distance (in fractions of its joints' ranges) to the nearest seen pose.
     seen_radius, seen_weight : float
         See ``seen``.
+    visibility : mapping, optional
+        Colour -> :class:`~bhr_learning.stage2.visibility.HandVisibility` over joints of the inverse's output;
+        with ``hidden_weight > 0`` the refinement pays ``hidden_weight * max(0, logit P(hidden) - HIDDEN_LOGIT)**2``
+        per step and hand. None = no visibility term.
+    hidden_weight : float
+        See ``visibility``.
 
     Attributes
     ----------
@@ -88,6 +110,8 @@ class PonnetInverseModel:
         seen: np.ndarray | None = None,
         seen_radius: float = SEEN_RADIUS,
         seen_weight: float = SEEN_WEIGHT,
+        visibility: Mapping[str, Any] | None = None,
+        hidden_weight: float = HIDDEN_WEIGHT,
     ) -> None:
         if sorted(inverse.input_names) != sorted(FEATURES):
             raise ImitationError(f"the PONNET inverse takes {list(inverse.input_names)}, expected {list(FEATURES)}")
@@ -114,6 +138,17 @@ class PonnetInverseModel:
                 )
         self.seen = seen
         self.seen_radius, self.seen_weight = float(seen_radius), float(seen_weight)
+        if not (math.isfinite(hidden_weight) and hidden_weight >= 0):
+            raise ValueError(f"hidden_weight must be a number >= 0, got {hidden_weight}")
+        for colour, hand in (visibility or {}).items():
+            missing = [j for j in hand.joints if j not in inverse.output_names]
+            if colour not in COLOURS or missing:
+                raise ImitationError(
+                    f"visibility model of the {colour} hand: joints {missing} are not the inverse's "
+                    f"{list(inverse.output_names)}, or {colour} is not one of {', '.join(COLOURS)}"
+                )
+        self.visibility = dict(visibility or {})
+        self.hidden_weight = float(hidden_weight)
         self.avoid: dict[str, np.ndarray] | None = None
         if refine_steps and forward is None:
             raise ImitationError("refining the inverse needs PONNET's forward model (ponnet_forward.*)")
@@ -195,6 +230,22 @@ class PonnetInverseModel:
         avoid = [
             (own.get(colour, everything), tensor(poses)) for colour, poses in (self.avoid or {}).items() if len(poses)
         ]
+        names = list(self.inverse.output_names)
+        hidden_terms = [
+            (
+                torch.as_tensor([names.index(j) for j in hand.joints]),
+                tensor(hand.scale),
+                tensor(hand.poses),
+                # log of the class masks: each class's kernel sum is a logsumexp over its own frames
+                torch.log(torch.as_tensor(hand.hidden, dtype=torch.float32)),
+                torch.log(torch.as_tensor(~hand.hidden, dtype=torch.float32)),
+                hand.bandwidth,
+            )
+            for hand in self.visibility.values()
+            if hand.hidden.any() and not hand.hidden.all()
+        ]
+        if self.hidden_weight <= 0:
+            hidden_terms = []
         # A sigmoid keeps every joint strictly inside its limits whatever the steps do.
         fraction = np.clip((start - self.lower) / (self.upper - self.lower), 1e-3, 1 - 1e-3)
         with torch.random.fork_rng(devices=[]):
@@ -222,6 +273,14 @@ class PonnetInverseModel:
                     for mask in limbs:
                         far = torch.relu(nearest(joints, seen, mask) - self.seen_radius)
                         loss = loss + self.seen_weight * (far**2).mean()
+                for columns, scale, explored, log_hidden, log_seen, width in hidden_terms:
+                    # Off the poses where stage 2's exploration lost this hand: its visibility model's logit
+                    # (bhr_learning.stage2.visibility), a kernel classifier over the limb that moves it.
+                    gap = (((joints[:, columns] / scale)[:, None, :] - explored[None, :, :]) ** 2).sum(dim=2)
+                    log_kernel = -0.5 * gap / width**2
+                    lost = torch.logsumexp(log_kernel + log_hidden, dim=1)
+                    logit = lost - torch.logsumexp(log_kernel + log_seen, dim=1)
+                    loss = loss + self.hidden_weight * (torch.relu(logit - HIDDEN_LOGIT) ** 2).mean()
                 for mask, poses in avoid:
                     # Away from where this hand was lost in the rehearsal (behind the robot's own arm).
                     near = torch.relu(AVOID_RADIUS - nearest(joints, poses, mask))

@@ -30,9 +30,9 @@ from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.execution import ExecutedTrajectory, MarkerLog, executed_trajectory
 from bhr_imitation.features import COLOURS, ImitationError
 from bhr_imitation.planning import SIZE_MAPS, VIEW_TILT_DEG, Preparation, prepare_imitation, read_demonstrations
-from bhr_imitation.refine import SEEN_WEIGHT, SIZE_WEIGHT
+from bhr_imitation.refine import HIDDEN_WEIGHT, SEEN_WEIGHT, SIZE_WEIGHT
 from bhr_imitation.rehearsal import REHEARSAL_ROUNDS, Rehearsal
-from bhr_imitation.stage2_inputs import Stage2Model, load_stage2
+from bhr_imitation.stage2_inputs import Stage2Model, load_stage2, planned_hidden_steps
 from bhr_imitation.table3 import ImitationScores, score_imitation
 from bhr_learning.stage2.poses import PoseSequence, segment_durations
 
@@ -77,6 +77,12 @@ class ImitatorParams:
         "Weight keeping each limb near poses where stage 2 saw the hands (exploration_samples.csv); 0 = off",
         value_range=(0.0, 1000.0),
     )
+    hidden_weight: float = param(
+        HIDDEN_WEIGHT,
+        "Weight keeping each hand away from poses where stage 2's visibility model (visibility.csv) expects it "
+        "hidden, from the first pass on; 0 = off",
+        value_range=(0.0, 1000.0),
+    )
     rehearse_lost_fraction: float = param(
         0.5,
         "A motion whose hand was lost for more than this fraction of its steps is planned again away "
@@ -119,6 +125,7 @@ SETTINGS = (
     "refine_steps",
     "size_weight",
     "seen_weight",
+    "hidden_weight",
     "decouple_arms",
     "rehearse_lost_fraction",
     "rehearsal_rounds",
@@ -150,6 +157,7 @@ def load_imitation(params: ImitatorParams, run_dir: Path, out: Path) -> tuple[Pr
         decouple_arms=params.decouple_arms,
         size_weight=params.size_weight,
         seen_weight=params.seen_weight,
+        hidden_weight=params.hidden_weight,
     )
     if demos is None:
         demos = read_demonstrations(write_demos(out / "demonstrations", params.seed), scale="cm", **read)
@@ -251,6 +259,11 @@ class ImitationRunner:
         return self.state == "done"
 
     @property
+    def first_pass(self) -> Preparation:
+        """The preparation as planned before the first pass (before any rehearsal)."""
+        return self._prep
+
+    @property
     def preparation(self) -> Preparation:
         """The preparation with the plans performed last (a rehearsal's repeats in place of what they replaced)."""
         return dataclasses.replace(self._prep, plans=list(self.plans))
@@ -306,6 +319,20 @@ class ImitationRunner:
             scope=self.params.dtw_scope,
             normalisation=self.params.dtw_normalisation,
         )
+
+    def visibility_record(self) -> dict[str, Any]:
+        """dtw.json's ``visibility``: the model (:attr:`Stage2Model.visibility`), the steps of each first-pass plan
+        at which it expects a hand hidden, and the steps each first pass really lost (once :attr:`done`)."""
+        first = self.first_pass
+        record = dict(self.stage2.visibility or {})
+        record["planned_hidden_steps"] = planned_hidden_steps(self.stage2, first.plans, first.labels)
+        lost = {}
+        for label, run in zip(self.labels, self.executed, strict=True):
+            rehearsed = self.rehearsal.motions.get(label)
+            counts = {c: int(run.lost[:, i].sum()) if len(run.lost) else 0 for i, c in enumerate(COLOURS)}
+            lost[label] = dict(rehearsed["lost_steps_first_pass"]) if rehearsed else counts
+        record["lost_steps_first_pass"] = lost
+        return record
 
     def _begin_motion(self, index: int, t: float) -> None:
         p = self.params

@@ -2,7 +2,8 @@
 
 :func:`load_stage2` reads ``ponnet_inverse.*`` (and ``ponnet_forward.*``), ``limit_points.yaml``, ``limits.yaml``
 (else the robot description's software limits), the explored samples (``exploration_samples.csv``,
-``ponnet_validation.csv``) and, with the arms decoupled, stage 1's limbs; a missing file is one
+``ponnet_validation.csv``), which explored poses lost which hand (``visibility.csv``: each hand's visibility model
+is fitted here, over the limb that moves it) and, with the arms decoupled, stage 1's limbs; a missing file is one
 :class:`~bhr_imitation.features.ImitationError` saying to run stage 2 first. See docs/design.md, "Stage 3: imitation".
 """
 
@@ -17,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from bhr_imitation.arms import ArmAssignment, assign_arms, read_limbs
-from bhr_imitation.features import FEATURES, ImitationError
-from bhr_imitation.refine import SEEN_WEIGHT, SIZE_WEIGHT, PonnetInverseModel
+from bhr_imitation.features import COLOURS, FEATURES, ImitationError
+from bhr_imitation.refine import HIDDEN_WEIGHT, SEEN_WEIGHT, SIZE_WEIGHT, PonnetInverseModel
 
-__all__ = ["FORWARD_FILES", "SAMPLE_FILES", "STAGE2_FILES", "Stage2Model", "load_stage2"]
+__all__ = ["FORWARD_FILES", "SAMPLE_FILES", "STAGE2_FILES", "Stage2Model", "load_stage2", "planned_hidden_steps"]
 
 
 #: Files of a run folder that stage 3 needs (and the forward model when the inverse is refined).
@@ -53,6 +54,9 @@ class Stage2Model:
         (right (N, 3), left (N, 3)) observed marker samples from ``ponnet_validation.csv``, or None.
     arms
         Which limb drives which hand (:func:`assign_arms`), or None when the arms are not decoupled.
+    visibility
+        What dtw.json's ``visibility`` says: where the model came from, its weight and each hand's
+        :meth:`~bhr_learning.stage2.visibility.HandVisibility.summary` (or why there is none).
     """
 
     run_dir: Path
@@ -63,6 +67,7 @@ class Stage2Model:
     limits_source: str
     workspace_samples: tuple[np.ndarray, np.ndarray] | None
     arms: ArmAssignment | None = None
+    visibility: dict[str, Any] | None = None
 
 
 def check_stage2_outputs(run_dir: Path, names: Sequence[str] | None = None) -> None:
@@ -92,6 +97,7 @@ def load_stage2(
     decouple_arms: bool = True,
     size_weight: float = SIZE_WEIGHT,
     seen_weight: float = SEEN_WEIGHT,
+    hidden_weight: float = HIDDEN_WEIGHT,
 ) -> Stage2Model:
     """Load a run folder's stage-2 outputs (see this module's docstring).
 
@@ -105,6 +111,10 @@ def load_stage2(
     refine_steps, smoothness, seed, size_weight, seen_weight
         See :class:`PonnetInverseModel`; the seen poses are ``exploration_samples.csv``'s joints (else
         ``ponnet_validation.csv``'s; neither: no seen-pose term).
+    hidden_weight
+        Weight of the visibility term (:class:`PonnetInverseModel`); the model is fitted per hand on
+        ``visibility.csv`` over the joints of the limb that drives it (all joints with the arms coupled). A run
+        folder without ``visibility.csv`` (made before stage 2 wrote it) has no visibility term; dtw.json says so.
     decouple_arms
         Find the limbs (:func:`read_limbs`: stage 1's ``body_schema.yaml``, else the robot description's arms)
         and which marker each drives (:func:`assign_arms`), and imitate with the arms decoupled (needs
@@ -168,6 +178,7 @@ def load_stage2(
         arms = assign_arms(
             forward, limbs, samples, source=limbs_source, samples_source=samples_source, observed=observed
         )
+    hands, visibility = _visibility(run, names, arms, hidden_weight if refine_steps else 0.0)
     model = PonnetInverseModel(
         inverse,
         lower,
@@ -180,8 +191,38 @@ def load_stage2(
         size_weight=size_weight,
         seen=_seen_poses(run, names),
         seen_weight=seen_weight,
+        visibility=hands,
+        hidden_weight=hidden_weight,
     )
-    return Stage2Model(run, model, robot_points, lower, upper, source, _workspace_samples(run), arms)
+    return Stage2Model(run, model, robot_points, lower, upper, source, _workspace_samples(run), arms, visibility)
+
+
+def _visibility(
+    run: Path, names: Sequence[str], arms: ArmAssignment | None, weight: float
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Each hand's visibility model from ``visibility.csv`` (none with ``weight`` 0 or without the file)."""
+    from bhr_learning.stage2.visibility import VISIBILITY_FILE, VisibilityError, fit_hand_visibility, read_visibility
+
+    path = run / VISIBILITY_FILE
+    if weight <= 0:
+        return {}, {"source": "off (hidden_weight 0, or no refinement)", "weight": 0.0}
+    if not path.is_file():
+        return {}, {"source": f"none: {path} is missing (a run folder from before stage 2 wrote it)", "weight": 0.0}
+    try:
+        data = read_visibility(path)
+        missing = [n for n in names if n not in data.joint_names]
+        if missing:
+            raise VisibilityError(f"{path}: no column for joint(s) {', '.join(missing)} of the PONNET inverse")
+        hands = {
+            colour: fit_hand_visibility(data, colour, list(arms.joints_of(colour)) if arms else list(names))
+            for colour in COLOURS
+            if colour in data.colours
+        }
+    except VisibilityError as exc:
+        raise ImitationError(str(exc)) from None
+    summary = {"source": f"{VISIBILITY_FILE} (stage 2)", "weight": weight, **data.counts()}
+    summary["hands"] = {colour: hand.summary() for colour, hand in hands.items()}
+    return hands, summary
 
 
 #: Files with explored samples (joints + features), most rows first.
@@ -248,3 +289,20 @@ def _workspace_samples(run: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if len(features) < 4:
         return None  # too few to bound a workspace: fall back to the limit points
     return features[:, :3], features[:, 3:]
+
+
+def planned_hidden_steps(stage2: Stage2Model, plans: Sequence[Any], labels: Sequence[str]) -> dict[str, dict[str, int]]:
+    """Per motion and colour, the planned steps at which the visibility model expects that hand hidden
+    (logit P(hidden) > :data:`~bhr_imitation.refine.HIDDEN_LOGIT`); empty without a visibility model."""
+    from bhr_imitation.refine import HIDDEN_LOGIT
+
+    hands = stage2.inverse.visibility
+    if not hands:
+        return {}
+    return {
+        label: {
+            colour: int((hand.hidden_logit(plan.joint_angles, plan.joint_names) > HIDDEN_LOGIT).sum())
+            for colour, hand in hands.items()
+        }
+        for label, plan in zip(labels, plans, strict=True)
+    }
