@@ -199,6 +199,7 @@ def run_imitation(
     world: World | None = None,
     world_dir: Path | None = None,
     images_bag: Path | None = None,
+    params: dict[str, Any] | None = None,
 ) -> dict:
     """Imitate BVH files (none: the four generated demonstrations) on the robot; returns the parsed dtw.json.
 
@@ -224,6 +225,8 @@ def run_imitation(
         Folder for the node processes' logs (default ``out / "processes"``).
     world, world_dir
         The simulated world and the folder its files go to (see :func:`bhr_ws.robot.start_robot`).
+    params
+        More imitator parameters (config/imitator.yaml), e.g. ``{"hidden_weight": 0.0}``.
 
     Raises
     ------
@@ -246,7 +249,9 @@ def run_imitation(
             images_bag=images_bag,
         )
         try:
-            return run_imitator(graph, Path(run_dir), bvh_files, out=out, seed=seed, rtf=rtf, say=say, sim_time=sim)
+            return run_imitator(
+                graph, Path(run_dir), bvh_files, out=out, seed=seed, rtf=rtf, say=say, sim_time=sim, params=params
+            )
         except GraphError as exc:
             raise ImitationRunError(str(exc)) from None
 
@@ -289,8 +294,64 @@ def add_imitate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argum
     parser.add_argument("--out", metavar="DIR", help="results folder (default RUN/imitation)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the generated demonstrations")
     parser.add_argument("--rtf", type=float, default=2.0, help="real-time factor of the simulated robot")
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="an imitator parameter of config/imitator.yaml (repeatable), e.g. --param hidden_weight=0",
+    )
     parser.set_defaults(func=cmd_imitate)
     return parser
+
+
+#: Imitator parameters ``bhr imitate`` sets itself (its own options), not through ``--param``.
+OWN_PARAMETERS = ("bvh_files", "run_dir", "out", "seed")
+
+
+def parse_params(items: Sequence[str]) -> dict[str, Any]:
+    """``["hidden_weight=0", ...]`` -> imitator parameter values, checked as the node checks them.
+
+    Raises
+    ------
+    ValueError
+        Not NAME=VALUE, an unknown name or one ``bhr imitate`` sets itself, or a value the node would refuse
+        (the message names it).
+    """
+    import dataclasses
+
+    import yaml
+
+    from bhr_imitation.features import ImitationError
+    from bhr_imitation.runner import ImitatorParams
+
+    known = {f.name: f for f in dataclasses.fields(ImitatorParams)}
+    values: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(f"--param {item!r}: expected NAME=VALUE")
+        if name in OWN_PARAMETERS:
+            raise ValueError(f"--param {name}: set by bhr imitate's own options (FILE, --run, --out, --seed)")
+        if name not in known:
+            raise ValueError(f"--param {name}: not an imitator parameter (config/imitator.yaml has {', '.join(known)})")
+        try:
+            values[name] = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--param {name}: cannot read the value {text!r} ({exc})") from None
+    defaults = ImitatorParams()
+    try:
+        dataclasses.replace(defaults, **values)  # the checks the parameters' dataclass makes itself
+    except (TypeError, ImitationError) as exc:
+        raise ValueError(f"--param: {exc}") from None
+    for name, value in values.items():
+        default = getattr(defaults, name)
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            values[name] = float(value)
+        elif type(value) is not type(default) and name != "scale":
+            raise ValueError(f"--param {name}: expected {type(default).__name__} (like {default!r}), got {value!r}")
+    return values
 
 
 def cmd_imitate(args: argparse.Namespace) -> int:
@@ -313,24 +374,34 @@ def cmd_imitate(args: argparse.Namespace) -> int:
     except ImitationError as exc:
         print(f"bhr imitate: --run {exc}", file=sys.stderr)
         return 1
+    try:
+        params = parse_params(args.param)
+    except ValueError as exc:
+        print(f"bhr imitate: {exc}", file=sys.stderr)
+        return 1
     files = [Path(f).resolve() for f in args.files]
     if (problem := demonstrations_problem(files)) is not None:
         print(f"bhr imitate: {problem}", file=sys.stderr)
         return 1
     try:
         report = run_imitation(
-            run, files, out=Path(args.out) if args.out else None, seed=args.seed, rtf=args.rtf, say=say
+            run, files, out=Path(args.out) if args.out else None, seed=args.seed, rtf=args.rtf, say=say, params=params
         )
     except ImitationRunError as exc:
         print(f"bhr imitate: {exc}", file=sys.stderr)
         return 1
-    print(
-        "DTW (Euclidean local cost / path length K), robot (rows) vs human (columns), "
-        f"{report['scope']} {report.get('normalisation', 'zscore')} scale"
-    )
+    scale = f"{report['scope']} {report.get('normalisation', 'zscore')} scale"
+    human = report.get("human")
+    if human is not None:
+        print(f"Table 3, DTW (Euclidean local cost / path length K) of the robot (rows) vs the human mapped into its "
+              f"view (columns), {scale}:")  # fmt: skip
+        print(format_matrix(report["labels"], np.array(human["matrix"])))
+        print(f"every diagonal the minimum of its row and column: {human['every_diagonal_is_minimum']}")
+    print(f"Tracking table, the robot (rows) vs its own retargeted targets (columns), {scale}:")
     print(format_matrix(report["labels"], np.array(report["matrix"])))
+    print(f"every diagonal the minimum of its row and column: {report['every_diagonal_is_minimum']}")
     study = STUDY_LINE.format(**{k.replace("-", "_"): v for k, v in report["study_table3"]["diagonal"].items()})
-    print(f"{study}; every diagonal the minimum of its row and column here: {report['every_diagonal_is_minimum']}")
+    print(study)
     print(f"results in {Path(report['files']['json']).parent}")
     return 0
 

@@ -116,3 +116,32 @@ def test_imitate_names_a_run_folder_without_stage_2_before_any_node_starts(tmp_p
     assert "ponnet_inverse.safetensors" in err and "ponnet_inverse.json," not in err
     assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("param", "words"),
+    [
+        ("hidden_weight", "expected NAME=VALUE"),
+        ("no_such=1", "not an imitator parameter"),
+        ("run_dir=/tmp", "set by bhr imitate's own options"),
+        ("rehearsal_rounds=1.5", "rehearsal_rounds: expected int"),
+        ("decouple_arms=maybe", "decouple_arms: expected bool"),
+    ],
+)
+def test_imitate_names_a_bad_param_before_any_node_starts(tmp_path, param, words, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in STAGE2_FILES + FORWARD_FILES:
+        (run / name).write_text("")
+    code, err = refused(["imitate", "--run", str(run), "--out", str(tmp_path / "out"), "--param", param], capsys)
+    assert code == 1 and err.startswith("bhr imitate: --param") and words in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_imitate_params_are_read_as_the_node_would_take_them():
+    from bhr_ws.imitate import parse_params
+
+    values = parse_params(["hidden_weight=0", "rehearsal_rounds=2", "size_map=range", "decouple_arms=false"])
+    assert values == {"hidden_weight": 0.0, "rehearsal_rounds": 2, "size_map": "range", "decouple_arms": False}
+    assert isinstance(values["hidden_weight"], float)
