@@ -9,13 +9,20 @@ the other arm, servo and camera timing), so no single test can check it: this sc
 
 - ``--seeds 100-119`` runs ``bhr demo --quick --seed S --out OUT/seed-S`` for each seed, one after the other
   (each demo leases its own ROS domains), then tallies the runs;
-- ``--runs DIR ...`` tallies run folders that already exist (each with a ``dtw.json``).
+- ``--runs DIR ...`` tallies run folders that already exist (each with a ``dtw.json``);
+- ``--runs DIR ... --imitate OUT`` first runs stage 3 again on each run folder's stage-2 outputs
+  (``bhr imitate --run DIR --seed <its seed> --out OUT/<its name>``, with every ``--param NAME=VALUE`` given),
+  writing the folder's ``visibility.csv`` from its exploration bag first when stage 2 ran before it was written
+  (the PONNET files are left as they are), then tallies the new results.
 
 Prints per run the margins (the smallest other entry of a motion's row or column over its diagonal entry,
 - 1: positive when it wins) and the lost-marker steps, then the count of runs where the whole Table 3 held and
 where the lifts held, each with its 95 % Wilson interval, and the share of marker steps lost. Seeds 0-49 are for
 choosing settings; report fresh seeds (100 and up).
-Run: ``.venv/bin/python benchmarks/table3_rate.py --seeds 100-119 --out /tmp/table3``.
+Also prints the marker steps lost in the first pass (before any rehearsal) and, where dtw.json has a visibility
+record, the steps stage 2's visibility model expected hidden.
+Run: ``.venv/bin/python benchmarks/table3_rate.py --seeds 100-119 --out /tmp/table3``, or
+``.venv/bin/python benchmarks/table3_rate.py --runs RUNS/seed-* --imitate /tmp/again --param hidden_weight=0``.
 """
 
 from __future__ import annotations
@@ -65,6 +72,47 @@ def run_demos(seeds: list[int], out: Path) -> list[Path]:
     return runs
 
 
+def imitate_again(runs: list[Path], out: Path, params: list[str]) -> list[Path]:
+    """Stage 3 again on each run folder's stage-2 outputs, into ``out/<run name>``; returns the result folders."""
+    import json
+
+    from bhr_driver.robot_model import RobotDescription
+    from bhr_learning.stage2.visibility import VISIBILITY_FILE, visibility_from_bag, write_visibility
+
+    bhr = str(Path(sys.executable).with_name("bhr"))
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    names = [j.name for j in sorted(RobotDescription.load().joints, key=lambda j: j.servo_id)]
+    done = []
+    for run in runs:
+        if not (run / VISIBILITY_FILE).is_file() and (run / "bags" / "exploration").is_dir():
+            write_visibility(visibility_from_bag(run / "bags" / "exploration", names), run / VISIBILITY_FILE)
+            print(f"{run}: wrote {VISIBILITY_FILE} from its exploration bag", flush=True)
+        seed = int(json.loads((run / "run.json").read_text()).get("seed", 0)) if (run / "run.json").is_file() else 0
+        target = out / run.name
+        command = [bhr, "imitate", "--run", str(run), "--seed", str(seed), "--out", str(target)]
+        command += [f"--param={p}" for p in params]
+        started = time.monotonic()
+        result = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
+        status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode}): {result.stderr[-300:]}"
+        print(f"{run}: stage 3 again {status} in {time.monotonic() - started:.0f} s -> {target}", flush=True)
+        done.append(target)
+    return done
+
+
+def first_pass_lost(table: Table3File) -> int | None:
+    """Marker steps lost in the first pass of every motion (dtw.json's visibility record), or None without it."""
+    record = table.extra.get("visibility")
+    if not isinstance(record, dict) or "lost_steps_first_pass" not in record:
+        return None
+    return sum(sum(v.values()) for v in record["lost_steps_first_pass"].values())
+
+
+def planned_hidden(table: Table3File) -> int | None:
+    record = table.extra.get("visibility")
+    steps = record.get("planned_hidden_steps") if isinstance(record, dict) else None
+    return None if not steps else sum(sum(v.values()) for v in steps.values())
+
+
 def held(all_labels: list[str], matrix: np.ndarray, labels: tuple[str, ...] | None = None) -> bool:
     """Every motion in ``labels`` (default: all) nearest its own demonstration, in its row and its column."""
     matrix = np.asarray(matrix, dtype=np.float64)
@@ -103,8 +151,14 @@ def main() -> None:
     source.add_argument("--seeds", type=seed_range, help="run a quick demo per seed, e.g. 100-119")
     source.add_argument("--runs", type=Path, nargs="+", help="run folders that already hold a dtw.json")
     parser.add_argument("--out", type=Path, default=Path("table3_runs"), help="where --seeds puts its run folders")
+    parser.add_argument("--imitate", type=Path, metavar="OUT", help="with --runs: run stage 3 again into OUT first")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="with --imitate")
     args = parser.parse_args()
+    if args.imitate and not args.runs:
+        parser.error("--imitate takes the run folders of --runs")
     runs = run_demos(args.seeds, args.out) if args.seeds else args.runs
+    if args.imitate:
+        runs = imitate_again(runs, args.imitate, args.param)
     tables = []
     for run in runs:
         try:
@@ -114,6 +168,9 @@ def main() -> None:
             continue
         tables.append(table)
         lost = ", ".join(f"{k} {sum(v.values())}" for k, v in (table.lost_markers or {}).items())
+        first, expected = first_pass_lost(table), planned_hidden(table)
+        if first is not None:
+            lost += f"; first pass {first}" + ("" if expected is None else f" (visibility model expected {expected})")
         study = study_matrix(table)
         if study is None:
             print(f"{run}: the study's Table 3: not in this dtw.json (written before version 2)")
@@ -138,6 +195,9 @@ def main() -> None:
     lost, seen = marker_steps(tables)
     share = 100 * lost / max(seen, 1)
     print(f"marker steps lost (each hand's marker at each scored step): {lost} of {seen} ({share:.1f} %)")
+    firsts = [f for t in tables if (f := first_pass_lost(t)) is not None]
+    if len(firsts) == n:
+        print(f"  in the first passes, before any rehearsal: {sum(firsts)} ({100 * sum(firsts) / max(seen, 1):.1f} %)")
     if n < len(runs):
         print(f"{len(runs) - n} of {len(runs)} runs gave no Table 3 (see above)")
 
