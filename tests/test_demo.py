@@ -182,6 +182,17 @@ def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
         assert sum(human["axis_shares"][label].values()) == pytest.approx(1.0), label
     held = all(np.argmin(study[i]) == i and np.argmin(study[:, i]) == i for i in range(4))
     assert held == human["every_diagonal_is_minimum"]
+    # Stage 2's visibility model planned the first passes: what it expected hidden, and what each pass lost.
+    visibility = table["visibility"]
+    print("visibility:", visibility["planned_hidden_steps"], visibility["lost_steps_first_pass"])
+    assert visibility["source"] == "visibility.csv (stage 2)" and visibility["weight"] > 0
+    assert set(visibility["hands"]) == {"red", "green"}
+    for label in labels:
+        steps = table["samples"][label]["steps"]
+        for counts in (visibility["planned_hidden_steps"][label], visibility["lost_steps_first_pass"][label]):
+            assert set(counts) == {"red", "green"} and all(0 <= n <= steps for n in counts.values()), counts
+        if label not in table["rehearsal"]["motions"]:  # not rehearsed: the scored pass is the first pass
+            assert visibility["lost_steps_first_pass"][label] == table["lost_markers"][label]
 
 
 #: The real motion-capture clips of ../shared/data/bvh (Bandai Namco dataset 2).
@@ -235,6 +246,7 @@ def test_the_report_shows_every_figure(quick_run):
         assert f"Figure {figure}" in html, figure
     for table in ("Table 1", "Table 2", "Table 3"):
         assert table in html, table
+    assert "visibility.png" in images and "stage 2's visibility model" in html
 
 
 def _alive(pid: int) -> bool:

@@ -205,8 +205,14 @@ def test_score_and_write_results(demos, tmp_path):
         executed.append(executed_trajectory(log, plan.times, tolerance_s=0.01))
     scores = score_imitation([e.features for e in executed], [p.targets for p in prep.plans], prep.labels)
     report = write_results(tmp_path / "out", prep, executed, scores, extra={"note": "stub"})
-    assert report.every_diagonal_is_minimum, np.round(scores.matrix, 2)
     saved = json.loads((tmp_path / "out" / "dtw.json").read_text())
+    # The file's checks are its own matrix's, recomputed here by hand (not that a stub's Table 3 holds).
+    matrix = np.array(saved["matrix"])
+    np.testing.assert_allclose(matrix, scores.matrix)
+    by_hand = all(matrix[i, i] == matrix[i].min() == matrix[:, i].min() for i in range(len(matrix)))
+    assert saved["every_diagonal_is_minimum"] == report.every_diagonal_is_minimum == by_hand
+    nearest = {label: prep.labels[int(np.argmin(row))] for label, row in zip(prep.labels, matrix, strict=True)}
+    assert saved["nearest"] == nearest
     for key in (
         "labels", "matrix", "matrix_pooled", "matrix_series", "nearest", "every_diagonal_is_minimum", "study_table3",
         "retargeting", "clamped", "joint_clamped", "lost_markers", "samples", "files", "note",
