@@ -27,7 +27,6 @@ def test_without_visibility_data_stage3_says_so(run):
     stage2 = load_stage2(run)
     assert stage2.visibility["weight"] == 0.0 and "visibility.csv is missing" in stage2.visibility["source"]
     assert stage2.inverse.visibility == {}
-    assert load_stage2(run, hidden_weight=0.0).visibility["source"].startswith("off")
 
 
 def test_each_hand_is_modelled_over_the_limb_that_drives_it(run, tmp_path):
@@ -46,6 +45,10 @@ def test_each_hand_is_modelled_over_the_limb_that_drives_it(run, tmp_path):
     assert set(record["hands"]["red"]["joints"]) == {"r_shoulder_pitch", "r_shoulder_roll", "r_elbow"}
     assert set(record["hands"]["green"]["joints"]) == {"l_shoulder_pitch", "l_shoulder_roll", "l_elbow"}
     assert record["hands"]["red"]["cv"]["accuracy"] > record["hands"]["red"]["cv"]["base_accuracy"]
+    # Weight 0: fitted and reported, but the refinement has no visibility term.
+    unused = load_stage2(run, hidden_weight=0.0)
+    assert unused.visibility["weight"] == 0.0 and unused.visibility["hands"] == record["hands"]
+    assert unused.inverse.hidden_weight == 0.0
     demos = read_demonstrations(write_demos(tmp_path / "demos", 1, kinds=("push", "lift-right")), scale="cm")
     prep = prepare_imitation(demos, stage2)
     hidden = planned_hidden_steps(stage2, prep.plans, prep.labels)

@@ -115,6 +115,8 @@ def load_stage2(
         Weight of the visibility term (:class:`PonnetInverseModel`); the model is fitted per hand on
         ``visibility.csv`` over the joints of the limb that drives it (all joints with the arms coupled). A run
         folder without ``visibility.csv`` (made before stage 2 wrote it) has no visibility term; dtw.json says so.
+        With weight 0 (or no refinement) the model is fitted but plans nothing: dtw.json still says what it
+        expected of each plan.
     decouple_arms
         Find the limbs (:func:`read_limbs`: stage 1's ``body_schema.yaml``, else the robot description's arms)
         and which marker each drives (:func:`assign_arms`), and imitate with the arms decoupled (needs
@@ -178,7 +180,7 @@ def load_stage2(
         arms = assign_arms(
             forward, limbs, samples, source=limbs_source, samples_source=samples_source, observed=observed
         )
-    hands, visibility = _visibility(run, names, arms, hidden_weight if refine_steps else 0.0)
+    hands, visibility = _visibility(run, names, arms, hidden_weight if refine_steps else 0.0)  # used if refined
     model = PonnetInverseModel(
         inverse,
         lower,
@@ -200,12 +202,12 @@ def load_stage2(
 def _visibility(
     run: Path, names: Sequence[str], arms: ArmAssignment | None, weight: float
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Each hand's visibility model from ``visibility.csv`` (none with ``weight`` 0 or without the file)."""
+    """Each hand's visibility model from ``visibility.csv`` (none without the file), and dtw.json's record of it.
+
+    With ``weight`` 0 the model is still fitted, so dtw.json says what it expected of plans it did not shape."""
     from bhr_learning.stage2.visibility import VISIBILITY_FILE, VisibilityError, fit_hand_visibility, read_visibility
 
     path = run / VISIBILITY_FILE
-    if weight <= 0:
-        return {}, {"source": "off (hidden_weight 0, or no refinement)", "weight": 0.0}
     if not path.is_file():
         return {}, {"source": f"none: {path} is missing (a run folder from before stage 2 wrote it)", "weight": 0.0}
     try:
