@@ -367,16 +367,24 @@ def test_a_second_rehearsal_avoids_the_poses_lost_in_every_earlier_pass(monkeypa
     assert rehearsal_plans([], stage2, [repeat], [lost_first], 0.75, earlier=[(plan, lost_first)]) == {}
 
 
-def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
+def wired_refinement(**options) -> tuple[PonnetInverseModel, np.ndarray]:
+    """A refined inverse on :class:`WiredForward` with the arms decoupled (limits +-1 rad), and 5 steps of targets."""
     from bhr_learning.stage2.ponnet import Ponnet
 
     forward = WiredForward()
     limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
     arms = assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
     inverse = Ponnet(list(FEATURES), ARM_JOINTS, hidden=8, seed=1)
-    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
-    model = PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0)
-    targets = np.tile([0.3, -0.2, 0.1, -0.3, 0.2, 0.1], (5, 1))
+    model = PonnetInverseModel(
+        inverse, np.full(6, -1.0), np.full(6, 1.0), forward=forward, refine_steps=150, arms=arms, seen_weight=0,
+        **options,
+    )  # fmt: skip
+    return model, np.tile([0.3, -0.2, 0.1, -0.3, 0.2, 0.1], (5, 1))
+
+
+def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
+    model, targets = wired_refinement()
+    lower, upper = model.lower, model.upper
     free = model.joint_angles(targets)
     model.avoid = {"red": free[:1], "green": np.zeros((0, 6))}  # where the first step put the right arm
     kept_away = model.joint_angles(targets)
@@ -388,40 +396,27 @@ def test_the_refinement_keeps_away_from_poses_where_a_hand_was_lost():
 
 
 def test_the_refinement_keeps_a_hand_off_poses_the_visibility_model_calls_hidden():
-    from bhr_learning.stage2.ponnet import Ponnet
     from bhr_learning.stage2.visibility import VisibilityData, fit_hand_visibility
 
-    forward = WiredForward()
-    limbs = (tuple(ARM_JOINTS[k] for k in RIGHT), tuple(ARM_JOINTS[k] for k in LEFT))
-    arms = assign_arms(forward, limbs, np.random.default_rng(0).uniform(-1, 1, (40, 6)), source="test")
-    inverse = Ponnet(list(FEATURES), ARM_JOINTS, hidden=8, seed=1)
-    lower, upper = np.full(6, -1.0), np.full(6, 1.0)
-    targets = np.tile([0.3, -0.2, 0.1, -0.3, 0.2, 0.1], (5, 1))
-    free = PonnetInverseModel(inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0)
-    free = free.joint_angles(targets)
+    plain, targets = wired_refinement()
+    free = plain.joint_angles(targets)
     # Explored poses: the red hand was lost within 0.25 rad of where the free refinement put the right arm.
     rng = np.random.default_rng(4)
     explored = rng.uniform(-1.0, 1.0, (600, 6))
     near = np.linalg.norm(explored[:, RIGHT] - free[0, RIGHT], axis=1) < 0.25
     data = VisibilityData(tuple(ARM_JOINTS), ("red", "green"), explored, np.column_stack([~near, np.ones(600, bool)]))
-    hands = {c: fit_hand_visibility(data, c, list(arms.joints_of(c))) for c in ("red", "green")}
+    hands = {c: fit_hand_visibility(data, c, list(plain.arms.joints_of(c))) for c in ("red", "green")}
     assert hands["red"].hidden_probability(free, ARM_JOINTS).min() > 0.5  # the free plan is in the hidden region
-    model = PonnetInverseModel(
-        inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0, visibility=hands
-    )
-    kept_off = model.joint_angles(targets)
+    kept_off = wired_refinement(visibility=hands)[0].joint_angles(targets)
     assert hands["red"].hidden_probability(kept_off, ARM_JOINTS).max() < 0.5
     # The green hand was never lost: its limb stays where it was.
     np.testing.assert_allclose(kept_off[:, LEFT], free[:, LEFT], atol=1e-3)
     # Weight 0 is the free refinement.
-    off = PonnetInverseModel(
-        inverse, lower, upper, forward=forward, refine_steps=150, arms=arms, seen_weight=0, visibility=hands,
-        hidden_weight=0.0,
-    )  # fmt: skip
+    off = wired_refinement(visibility=hands, hidden_weight=0.0)[0]
     np.testing.assert_allclose(off.joint_angles(targets), free, atol=1e-6)
     with pytest.raises(ImitationError, match="tail"):
         bad = VisibilityData(("tail",), ("red",), explored[:, :1], near[:, None])
-        PonnetInverseModel(inverse, lower, upper, visibility={"red": fit_hand_visibility(bad, "red", ["tail"])})
+        wired_refinement(visibility={"red": fit_hand_visibility(bad, "red", ["tail"])})
 
 
 # -- decoupled arms --------------------------------------------------------------------------------------------------

@@ -523,6 +523,23 @@ def babbling_dataset(
 
 
 # -- stage 2 ----------------------------------------------------------------------------------------
+def _joints_and_frames(
+    reader: BagReader,
+    report: DatasetReport,
+    names: Sequence[str],
+    colours: Sequence[str],
+    jt: str,
+    mt: str,
+    time_source: str,
+    lost_frames: bool = False,
+) -> tuple[str, dict[str, _JointSeries], np.ndarray, dict[str, np.ndarray]]:
+    """Stage 2's streams: the joint series of ``jt`` and the marker frames of ``mt`` (types checked)."""
+    _require(reader, [jt, mt], {jt: ("sensor_msgs/msg/JointState",), mt: ("visualization_msgs/msg/ImageMarker",)})
+    series = _joint_series(reader, jt, names, time_source, report)
+    frame_t, features = _marker_frames(reader, mt, colours, time_source, report, lost_frames)
+    return jt, series, frame_t, features
+
+
 def exploration_dataset(
     bag: str | Path | BagReader,
     *,
@@ -547,14 +564,9 @@ def exploration_dataset(
     reader, owned = _open(bag)
     try:
         report = DatasetReport(reader.path, "stage 2 exploration")
-        jt, mt = _topic(joint_topic, namespace), _topic(marker_topic, namespace)
-        _require(
-            reader,
-            [jt, mt],
-            {jt: ("sensor_msgs/msg/JointState",), mt: ("visualization_msgs/msg/ImageMarker",)},
+        jt, series, frame_t, features = _joints_and_frames(
+            reader, report, names, colours, _topic(joint_topic, namespace), _topic(marker_topic, namespace), time_source
         )
-        series = _joint_series(reader, jt, names, time_source, report)
-        frame_t, features = _marker_frames(reader, mt, colours, time_source, report)
         q, missing = _joint_columns(series, frame_t, alignment, jt, "position")
         load, missing_load = _joint_columns(series, frame_t, alignment, jt, "effort")
         missing.update(missing_load)
@@ -597,14 +609,8 @@ def exploration_visibility(
     reader, owned = _open(bag)
     try:
         report = DatasetReport(reader.path, "stage 2 visibility")
-        jt, mt = _topic(joint_topic, namespace), _topic(marker_topic, namespace)
-        _require(
-            reader,
-            [jt, mt],
-            {jt: ("sensor_msgs/msg/JointState",), mt: ("visualization_msgs/msg/ImageMarker",)},
-        )
-        series = _joint_series(reader, jt, names, time_source, report)
-        frame_t, features = _marker_frames(reader, mt, colours, time_source, report, lost_frames=True)
+        topics = _topic(joint_topic, namespace), _topic(marker_topic, namespace)
+        jt, series, frame_t, features = _joints_and_frames(reader, report, names, colours, *topics, time_source, True)
         q, missing = _joint_columns(series, frame_t, alignment, jt, "position")
         seen = [(~np.isnan(features[c]).any(axis=1)).astype(np.float64)[:, None] for c in colours]
         report.notes.append(f"{len(frame_t)} camera frames, alignment {alignment.describe()}")
