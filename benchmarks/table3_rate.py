@@ -113,6 +113,38 @@ def planned_hidden(table: Table3File) -> int | None:
     return None if not steps else sum(sum(v.values()) for v in steps.values())
 
 
+def visibility_agreement(result: Path, table: Table3File) -> tuple[np.ndarray, list[float]] | None:
+    """Per scored step and hand, the visibility model (fitted as stage 3 fits it on the run folder) against what was
+    lost: counts [[lost & expected, lost & not], [seen & expected, seen & not]], and each commanded pose's distance
+    to the nearest explored one (fractions of the explored ranges). None without the files."""
+    import csv
+
+    from bhr_imitation.stage2_inputs import load_stage2
+    from bhr_learning.stage2.visibility import VISIBILITY_FILE, read_visibility
+
+    run = Path(str(table.run_dir or ""))
+    if not (run / VISIBILITY_FILE).is_file():
+        return None
+    hands = load_stage2(run).inverse.visibility
+    explored = read_visibility(run / VISIBILITY_FILE)
+    names, span = list(explored.joint_names), np.ptp(explored.poses, axis=0)
+    counts, distances = np.zeros((2, 2), dtype=int), []
+    for label in table.labels:
+        with (result / f"trajectory_{label}.csv").open(newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        q = np.array([[float(r[f"command_{n}"]) for n in names] for r in rows])
+        gap = ((q[:, None, :] - explored.poses[None, :, :]) / span) ** 2
+        distances += np.sqrt(gap.sum(axis=2).min(axis=1)).tolist()
+        for colour, hand in hands.items():
+            lost = np.array([float(r[f"lost_{colour}"]) > 0.5 for r in rows])
+            expected = hand.hidden_logit(q, names) > 0
+            counts += [
+                [np.sum(lost & expected), np.sum(lost & ~expected)],
+                [np.sum(~lost & expected), np.sum(~lost & ~expected)],
+            ]
+    return counts, distances
+
+
 def held(all_labels: list[str], matrix: np.ndarray, labels: tuple[str, ...] | None = None) -> bool:
     """Every motion in ``labels`` (default: all) nearest its own demonstration, in its row and its column."""
     matrix = np.asarray(matrix, dtype=np.float64)
@@ -159,7 +191,7 @@ def main() -> None:
     runs = run_demos(args.seeds, args.out) if args.seeds else args.runs
     if args.imitate:
         runs = imitate_again(runs, args.imitate, args.param)
-    tables = []
+    tables, read = [], []
     for run in runs:
         try:
             table = Table3File.read(run / "dtw.json")
@@ -167,6 +199,7 @@ def main() -> None:
             print(f"{run}: no Table 3 ({exc})")
             continue
         tables.append(table)
+        read.append(run)
         lost = ", ".join(f"{k} {sum(v.values())}" for k, v in (table.lost_markers or {}).items())
         first, expected = first_pass_lost(table), planned_hidden(table)
         if first is not None:
@@ -198,6 +231,16 @@ def main() -> None:
     firsts = [f for t in tables if (f := first_pass_lost(t)) is not None]
     if len(firsts) == n:
         print(f"  in the first passes, before any rehearsal: {sum(firsts)} ({100 * sum(firsts) / max(seen, 1):.1f} %)")
+    agreement = [a for run, t in zip(read, tables, strict=True) if (a := visibility_agreement(run, t)) is not None]
+    if agreement:
+        counts = sum(a[0] for a in agreement)
+        distances = np.concatenate([a[1] for a in agreement])
+        print(
+            f"visibility model at the scored steps ({len(agreement)} runs): of {counts[0].sum()} hand-steps lost it "
+            f"expected {counts[0, 0]}; it expected {counts[:, 0].sum()} hidden of {counts.sum()}; commanded poses a "
+            f"median {np.median(distances):.2f} (5-95 %: {np.percentile(distances, 5):.2f}-"
+            f"{np.percentile(distances, 95):.2f}) of the explored ranges from the nearest explored pose"
+        )
     if n < len(runs):
         print(f"{len(runs) - n} of {len(runs)} runs gave no Table 3 (see above)")
 

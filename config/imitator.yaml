@@ -18,7 +18,7 @@ imitator:
     refine_steps: 200           # refinement of PONNET's inverse through its forward model; 0 = the plain inverse
     size_weight: 0.1            # size error against x and y error in the refinement (1 = alike)
     seen_weight: 10.0           # keep each limb near poses where stage 2 saw the hands; 0 = off
-    hidden_weight: 1.0          # keep each hand off poses where stage 2's visibility model expects it hidden; 0 = off
+    hidden_weight: 0.0          # keep each hand off poses stage 2's visibility model calls hidden; 0 = off (measured no gain)
     rehearse_lost_fraction: 0.5 # a hand lost for more of a motion than this: plan it again away from there, repeat; 1 = never
     rehearsal_rounds: 1         # rehearsals at most: 2 = a repeat still losing a hand is rehearsed again; 0 = never
     decouple_arms: true         # each hand's target moves only its own limb (body_schema.yaml, else the robot's arms)

@@ -182,10 +182,11 @@ def test_each_imitation_is_nearest_its_own_demonstration(quick_run):
         assert sum(human["axis_shares"][label].values()) == pytest.approx(1.0), label
     held = all(np.argmin(study[i]) == i and np.argmin(study[:, i]) == i for i in range(4))
     assert held == human["every_diagonal_is_minimum"]
-    # Stage 2's visibility model planned the first passes: what it expected hidden, and what each pass lost.
+    # Stage 2's visibility model, fitted on this run's exploration: what it expected hidden in each first-pass plan
+    # (it plans only with hidden_weight > 0), and what each first pass lost.
     visibility = table["visibility"]
     print("visibility:", visibility["planned_hidden_steps"], visibility["lost_steps_first_pass"])
-    assert visibility["source"] == "visibility.csv (stage 2)" and visibility["weight"] > 0
+    assert visibility["source"] == "visibility.csv (stage 2)" and visibility["weight"] == 0.0
     assert set(visibility["hands"]) == {"red", "green"}
     for label in labels:
         steps = table["samples"][label]["steps"]

@@ -39,16 +39,16 @@ def test_each_hand_is_modelled_over_the_limb_that_drives_it(run, tmp_path):
     write_visibility(VisibilityData(tuple(names), ("red", "green"), poses, seen), run / "visibility.csv")
     stage2 = load_stage2(run)
     record = stage2.visibility
-    assert record["source"] == "visibility.csv (stage 2)" and record["weight"] == 1.0
+    assert record["source"] == "visibility.csv (stage 2)" and record["weight"] == 0.0  # off by default
     assert record["frames"] == len(poses) and record["seen"]["green"] == len(poses)
     assert set(record["hands"]) == {"red", "green"}
     assert set(record["hands"]["red"]["joints"]) == {"r_shoulder_pitch", "r_shoulder_roll", "r_elbow"}
     assert set(record["hands"]["green"]["joints"]) == {"l_shoulder_pitch", "l_shoulder_roll", "l_elbow"}
     assert record["hands"]["red"]["cv"]["accuracy"] > record["hands"]["red"]["cv"]["base_accuracy"]
-    # Weight 0: fitted and reported, but the refinement has no visibility term.
-    unused = load_stage2(run, hidden_weight=0.0)
-    assert unused.visibility["weight"] == 0.0 and unused.visibility["hands"] == record["hands"]
-    assert unused.inverse.hidden_weight == 0.0
+    # Weight 0 (the default): fitted and reported, but the refinement has no visibility term; weight 1 plans with it.
+    used = load_stage2(run, hidden_weight=1.0)
+    assert used.visibility["weight"] == 1.0 and used.visibility["hands"] == record["hands"]
+    assert stage2.inverse.hidden_weight == 0.0 and used.inverse.hidden_weight == 1.0
     demos = read_demonstrations(write_demos(tmp_path / "demos", 1, kinds=("push", "lift-right")), scale="cm")
     prep = prepare_imitation(demos, stage2)
     hidden = planned_hidden_steps(stage2, prep.plans, prep.labels)

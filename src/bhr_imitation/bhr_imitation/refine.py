@@ -40,11 +40,13 @@ SEEN_WEIGHT = 10.0
 #: with this weight (:mod:`bhr_imitation.rehearsal`).
 AVOID_RADIUS = 0.15
 AVOID_WEIGHT = 100.0
-#: From the first pass on, the refinement pays ``HIDDEN_WEIGHT * max(0, logit P(hidden) - HIDDEN_LOGIT)**2`` per
-#: step and hand, P(hidden) from stage 2's visibility model (:mod:`bhr_learning.stage2.visibility`); a pose the
-#: model calls hidden (P > 0.5) is one whose logit is above HIDDEN_LOGIT = 0 (docs/design.md, "Stage 3: imitation").
+#: With ``hidden_weight > 0`` the refinement pays ``hidden_weight * max(0, logit P(hidden) - HIDDEN_LOGIT)**2`` per
+#: step and hand from the first pass on, P(hidden) from stage 2's visibility model
+#: (:mod:`bhr_learning.stage2.visibility`); a pose the model calls hidden (P > 0.5) is one whose logit is above
+#: HIDDEN_LOGIT = 0. Off by default: on seeds 0-4 weights 1 and 10 lost as many marker steps as 0 (the plans lie
+#: away from the quick exploration's poses, where the model knows nothing; docs/findings.md, the visibility model).
 HIDDEN_LOGIT = 0.0
-HIDDEN_WEIGHT = 1.0
+HIDDEN_WEIGHT = 0.0
 
 
 class PonnetInverseModel:
