@@ -33,16 +33,16 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-# The tests that start no node run in two processes, file by file (a module's fixtures stay in one process), each
-# with one math-library thread so that the two do not fight over the cores; the integration tests then run one at
-# a time, since their deadlines assume the cores are theirs. Both passes run even when the first fails.
-# PYTEST_ARGS runs one plain pytest with those arguments instead.
+# Every test but the slow ones (a whole stage's node graph faster than real time, or a demo) runs in two processes,
+# file by file (a module's fixtures stay in one process), each with one math-library thread so that the two do not
+# fight over the cores; the slow tests then run one at a time, since their graphs need both cores to keep up with
+# the simulated clock. Both passes run even when the first fails. PYTEST_ARGS runs one plain pytest instead.
 ONE_THREAD := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 test: lint ros2cli
 ifeq ($(strip $(PYTEST_ARGS)),)
 	@status=0; \
-	$(ONE_THREAD) $(BIN)/python -m pytest -m "not integration" -n 2 --dist loadfile || status=$$?; \
-	$(BIN)/python -m pytest -m integration || status=$$?; \
+	$(ONE_THREAD) $(BIN)/python -m pytest -m "not slow" -n 2 --dist loadfile || status=$$?; \
+	$(BIN)/python -m pytest -m slow || status=$$?; \
 	exit $$status
 else
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

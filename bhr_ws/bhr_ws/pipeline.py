@@ -88,7 +88,7 @@ class Plan:
 
 
 # Babbling 40 steps per trial (not the study's 100): with the independent design 10 x 40 steps find the arms in
-# 9 of 10 live sessions (tests/test_stage1_pipeline.py); the quick run babbles 16 x 40 (80 s of sim time) for a
+# 9 of 10 live sessions (docs/findings.md, stage 1); the quick run babbles 16 x 40 (80 s of sim time) for a
 # margin, the full run 20 x 40 per design. The full run's sweep trains 10 restarts per grid: the study's 50 took
 # 227 s inside a fresh clone's demo (cold numba cache, two 800-row data sets), a 512 s demo; the study's size runs
 # in benchmarks/stage1_sweep.py.
