@@ -298,7 +298,7 @@ def planned_hidden_steps(stage2: Stage2Model, plans: Sequence[Any], labels: Sequ
     (logit P(hidden) > :data:`~bhr_imitation.refine.HIDDEN_LOGIT`); empty without a visibility model."""
     from bhr_imitation.refine import HIDDEN_LOGIT
 
-    hands = stage2.inverse.visibility
+    hands = getattr(stage2.inverse, "visibility", None)  # an inverse model other than PONNET's has none
     if not hands:
         return {}
     return {

@@ -145,6 +145,14 @@ def demos(tmp_path_factory):
     return read_demonstrations(write_demos(folder, seed=3), scale="cm")
 
 
+def test_an_inverse_without_a_visibility_model_expects_nothing_hidden(demos, tmp_path):
+    from bhr_imitation.stage2_inputs import planned_hidden_steps
+
+    stage2 = stub_stage2(tmp_path)
+    prep = prepare_imitation(demos, stage2)
+    assert planned_hidden_steps(stage2, prep.plans, prep.labels) == {}
+
+
 def test_prepare_fits_once_over_all_demonstrations(demos, tmp_path):
     prep = prepare_imitation(demos, stub_stage2(tmp_path))
     assert prep.labels == ["push", "pull", "lift-left", "lift-right"]
