@@ -79,6 +79,7 @@ def test_the_body_schema_matches_the_simulated_wiring(quick_run):
 
     run, _ = quick_run
     schema = read_body_schema(run / "body_schema.yaml")
+    assert schema.decided, schema.why  # the default world, babbling again while undecided: measured to decide
     assert sorted(sorted(int(m) for m in limb) for limb in schema.limbs) == [[1, 3, 5], [2, 4, 6]]
     for figure in ("figure14", "figure28", "figure29", "figure32", "figure33", "figure34"):
         assert (run / "stage1_sweep" / f"{figure}.png").is_file(), figure
