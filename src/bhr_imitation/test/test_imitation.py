@@ -415,12 +415,13 @@ def test_the_refinement_keeps_a_hand_off_poses_the_visibility_model_calls_hidden
     data = VisibilityData(tuple(ARM_JOINTS), ("red", "green"), explored, np.column_stack([~near, np.ones(600, bool)]))
     hands = {c: fit_hand_visibility(data, c, list(plain.arms.joints_of(c))) for c in ("red", "green")}
     assert hands["red"].hidden_probability(free, ARM_JOINTS).min() > 0.5  # the free plan is in the hidden region
-    kept_off = wired_refinement(visibility=hands)[0].joint_angles(targets)
+    kept_off = wired_refinement(visibility=hands, hidden_weight=1.0)[0].joint_angles(targets)
     assert hands["red"].hidden_probability(kept_off, ARM_JOINTS).max() < 0.5
     # The green hand was never lost: its limb stays where it was.
     np.testing.assert_allclose(kept_off[:, LEFT], free[:, LEFT], atol=1e-3)
-    # Weight 0 is the free refinement.
-    off = wired_refinement(visibility=hands, hidden_weight=0.0)[0]
+    # Weight 0, the default, is the free refinement.
+    off = wired_refinement(visibility=hands)[0]
+    assert off.hidden_weight == 0.0
     np.testing.assert_allclose(off.joint_angles(targets), free, atol=1e-6)
     with pytest.raises(ImitationError, match="tail"):
         bad = VisibilityData(("tail",), ("red",), explored[:, :1], near[:, None])
