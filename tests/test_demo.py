@@ -248,7 +248,7 @@ def test_the_report_shows_every_figure(quick_run):
         assert f"Figure {figure}" in html, figure
     for table in ("Table 1", "Table 2", "Table 3"):
         assert table in html, table
-    assert "visibility.png" in images and "stage 2's visibility model" in html
+    assert "visibility.png" in images and "Which poses hide a hand" in html
 
 
 def _alive(pid: int) -> bool:
