@@ -310,7 +310,8 @@ OWN_PARAMETERS = ("bvh_files", "run_dir", "out", "seed")
 
 
 def parse_params(items: Sequence[str]) -> dict[str, Any]:
-    """``["hidden_weight=0", ...]`` -> imitator parameter values, checked as the node checks them.
+    """``["hidden_weight=0", ...]`` -> imitator parameter values, checked as the node checks them at start-up
+    (:func:`bhr_driver.params.updated`: type, range, choices).
 
     Raises
     ------
@@ -322,10 +323,11 @@ def parse_params(items: Sequence[str]) -> dict[str, Any]:
 
     import yaml
 
+    from bhr_driver.params import updated
     from bhr_imitation.features import ImitationError
     from bhr_imitation.runner import ImitatorParams
 
-    known = {f.name: f for f in dataclasses.fields(ImitatorParams)}
+    known = [f.name for f in dataclasses.fields(ImitatorParams)]
     values: dict[str, Any] = {}
     for item in items:
         name, sep, text = item.partition("=")
@@ -340,18 +342,11 @@ def parse_params(items: Sequence[str]) -> dict[str, Any]:
             values[name] = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ValueError(f"--param {name}: cannot read the value {text!r} ({exc})") from None
-    defaults = ImitatorParams()
     try:
-        dataclasses.replace(defaults, **values)  # the checks the parameters' dataclass makes itself
-    except (TypeError, ImitationError) as exc:
+        checked = updated(ImitatorParams(), values, at_startup=True)
+    except (ValueError, ImitationError) as exc:  # the refusal, or the parameters' own check (scale)
         raise ValueError(f"--param: {exc}") from None
-    for name, value in values.items():
-        default = getattr(defaults, name)
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            values[name] = float(value)
-        elif type(value) is not type(default) and name != "scale":
-            raise ValueError(f"--param {name}: expected {type(default).__name__} (like {default!r}), got {value!r}")
-    return values
+    return {name: getattr(checked, name) for name in values}
 
 
 def cmd_imitate(args: argparse.Namespace) -> int:

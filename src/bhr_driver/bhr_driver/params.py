@@ -206,12 +206,13 @@ def _check_range(spec: ParamSpec, value: Any) -> None:
             raise ParameterRefusedError(f"parameter {spec.name}: {item!r} is outside [{bounds[0]}, {bounds[1]}]")
 
 
-def updated(current: Any, changes: dict[str, Any]) -> Any:
+def updated(current: Any, changes: dict[str, Any], *, at_startup: bool = False) -> Any:
     """The dataclass ``current`` with ``changes`` applied, checked as at start-up.
 
-    Each change must name a live field and carry a value of its type, inside its range and choices
-    (:func:`check_value`); the new instance's own checks (``__post_init__``) run too. Raises
-    :class:`ParameterRefusedError` naming the parameter and the reason, so a node can answer a set request with it.
+    Each change must name a live field (any field with ``at_startup``: values given before the node starts) and
+    carry a value of its type, inside its range and choices (:func:`check_value`); the new instance's own checks
+    (``__post_init__``) run too. Raises :class:`ParameterRefusedError` naming the parameter and the reason, so a
+    node can answer a set request with it.
     """
     specs = {spec.name: spec for spec in param_specs(type(current))}
     values = {}
@@ -219,7 +220,7 @@ def updated(current: Any, changes: dict[str, Any]) -> Any:
         spec = specs.get(name)
         if spec is None:
             raise ParameterRefusedError(f"parameter {name}: not a parameter of this node")
-        if spec.info.read_only:
+        if spec.info.read_only and not at_startup:
             raise ParameterRefusedError(f"parameter {name} is read-only: it is fixed at start-up (restart the node)")
         value = _typed(spec, value)
         _check_range(spec, value)

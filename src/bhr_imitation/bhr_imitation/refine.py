@@ -244,10 +244,8 @@ class PonnetInverseModel:
                 hand.bandwidth,
             )
             for hand in self.visibility.values()
-            if hand.hidden.any() and not hand.hidden.all()
+            if self.hidden_weight > 0 and hand.hidden.any() and not hand.hidden.all()
         ]
-        if self.hidden_weight <= 0:
-            hidden_terms = []
         # A sigmoid keeps every joint strictly inside its limits whatever the steps do.
         fraction = np.clip((start - self.lower) / (self.upper - self.lower), 1e-3, 1 - 1e-3)
         with torch.random.fork_rng(devices=[]):
