@@ -13,7 +13,8 @@ the other arm, servo and camera timing), so no single test can check it: this sc
 - ``--runs DIR ... --imitate OUT`` first runs stage 3 again on each run folder's stage-2 outputs
   (``bhr imitate --run DIR --seed <its seed> --out OUT/<its name>``, with every ``--param NAME=VALUE`` given),
   writing the folder's ``visibility.csv`` from its exploration bag first when stage 2 ran before it was written
-  (the PONNET files are left as they are), then tallies the new results.
+  (the PONNET files are left as they are), then tallies the new results; ``--bvh FILE ...`` imitates those
+  demonstrations instead of the generated ones (e.g. the real clips of ``../shared/data/bvh``).
 
 Prints per run the margins (the smallest other entry of a motion's row or column over its diagonal entry,
 - 1: positive when it wins) and the lost-marker steps, then the count of runs where the whole Table 3 held and
@@ -72,7 +73,7 @@ def run_demos(seeds: list[int], out: Path) -> list[Path]:
     return runs
 
 
-def imitate_again(runs: list[Path], out: Path, params: list[str]) -> list[Path]:
+def imitate_again(runs: list[Path], out: Path, params: list[str], bvh: list[Path] | None = None) -> list[Path]:
     """Stage 3 again on each run folder's stage-2 outputs, into ``out/<run name>``; returns the result folders."""
     import json
 
@@ -90,7 +91,7 @@ def imitate_again(runs: list[Path], out: Path, params: list[str]) -> list[Path]:
         seed = int(json.loads((run / "run.json").read_text()).get("seed", 0)) if (run / "run.json").is_file() else 0
         target = out / run.name
         command = [bhr, "imitate", "--run", str(run), "--seed", str(seed), "--out", str(target)]
-        command += [f"--param={p}" for p in params]
+        command += [f"--param={p}" for p in params] + [str(f.resolve()) for f in bvh or ()]
         started = time.monotonic()
         result = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
         status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode}): {result.stderr[-300:]}"
@@ -185,12 +186,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("table3_runs"), help="where --seeds puts its run folders")
     parser.add_argument("--imitate", type=Path, metavar="OUT", help="with --runs: run stage 3 again into OUT first")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="with --imitate")
+    parser.add_argument("--bvh", type=Path, nargs="+", metavar="FILE", help="with --imitate: imitate these instead")
     args = parser.parse_args()
     if args.imitate and not args.runs:
         parser.error("--imitate takes the run folders of --runs")
+    if args.bvh and not args.imitate:
+        parser.error("--bvh needs --imitate (the demonstrations of a new stage 3)")
     runs = run_demos(args.seeds, args.out) if args.seeds else args.runs
     if args.imitate:
-        runs = imitate_again(runs, args.imitate, args.param)
+        runs = imitate_again(runs, args.imitate, args.param, args.bvh)
     tables, read = [], []
     for run in runs:
         try:
@@ -212,6 +216,13 @@ def main() -> None:
             print(f"{run}: the study's Table 3 {verdict}; margins {margins_text(study, table.labels)}")
         verdict = "held" if held(table.labels, table.matrix) else "MISSED"
         print(f"{run}: tracking table {verdict}; margins {margins_text(table.matrix, table.labels)}; lost steps {lost}")
+        fit = table.retargeting or {}
+        if "residual_px" in fit:
+            study_fit = fit.get("limit_points_residual_px", fit["residual_px"])
+            print(
+                f"{run}: retargeting fit {fit.get('fit', 'limit_points')}, residual {fit['residual_px']:.0f} px "
+                f"(the 8 limit points' fit: {study_fit:.0f} px)"
+            )
     if not tables:
         sys.exit(f"none of the {len(runs)} runs has a readable dtw.json")
     n = len(tables)
@@ -219,12 +230,16 @@ def main() -> None:
     if studied:
         k = sum(held(labels, m) for labels, m in studied)
         print(f"the study's Table 3 (robot vs the mapped human) held: {interval(k, len(studied))}")
-        k = sum(held(labels, m, LIFTS) for labels, m in studied)
-        print(f"  its lifts nearest their own demonstrations: {interval(k, len(studied))}")
+        lifted = [(labels, m) for labels, m in studied if set(LIFTS) <= set(labels)]
+        if lifted:
+            k = sum(held(labels, m, LIFTS) for labels, m in lifted)
+            print(f"  its lifts nearest their own demonstrations: {interval(k, len(lifted))}")
     k = sum(held(t.labels, t.matrix) for t in tables)
     print(f"tracking table (robot vs its own targets) held: {interval(k, n)}")
-    k = sum(held(t.labels, t.matrix, LIFTS) for t in tables)
-    print(f"  its lifts nearest their own demonstrations: {interval(k, n)}")
+    lifted = [t for t in tables if set(LIFTS) <= set(t.labels)]
+    if lifted:
+        k = sum(held(t.labels, t.matrix, LIFTS) for t in lifted)
+        print(f"  its lifts nearest their own demonstrations: {interval(k, len(lifted))}")
     lost, seen = marker_steps(tables)
     share = 100 * lost / max(seen, 1)
     print(f"marker steps lost (each hand's marker at each scored step): {lost} of {seen} ({share:.1f} %)")

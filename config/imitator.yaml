@@ -12,6 +12,9 @@ imitator:
     max_speed: 1.5              # rad/s peak joint speed of the approach to each first pose
     marker_tolerance_s: 0.1     # largest distance between a step and the camera frame sampled for it
     size_map: local             # human -> robot size: local (within the sizes seen near each x, y), range, or limit_points
+    retarget_fit: workspace     # the map's 8 points: workspace (each hand's 5-95 % box corners) or limit_points (the study's extremes)
+    smoothing: savgol           # of the human's trajectories before the map: savgol (quadratic, keeps a wave), moving_average or none
+    smoothing_window: 5         # samples (odd) at the control period; 1 = none
     view_tilt_deg: 60.0         # the actor's view looks down at the hands like the robot's camera (0 = straight ahead)
     dtw_normalisation: common   # common (one scale for every pixel axis), zscore (per axis), minmax or none
     dtw_scope: pooled           # normalisation statistics pooled over all series, or per series

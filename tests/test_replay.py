@@ -18,7 +18,7 @@ def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys
     out = tmp_path / "replay.json"
     assert replay.main([str(stage2_run), "--json", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "Table 3 held in" in printed and "margins" in printed
+    assert "the study's Table 3 held in" in printed and "tracking table held in" in printed and "margins" in printed
     saved = json.loads(out.read_text())
     assert saved["failed"] == []
     # The replay's defaults are the imitator's (config/imitator.yaml), so a replay predicts a default run.
@@ -29,6 +29,10 @@ def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys
     assert result["labels"] == ["push", "pull", "lift-left", "lift-right"]
     matrix = np.array(result["matrix"])
     assert matrix.shape == (4, 4) and np.isfinite(matrix).all()
+    study = np.array(result["study"]["matrix"])  # the robot against the mapped human: not its own targets
+    assert study.shape == (4, 4) and np.isfinite(study).all() and not np.allclose(study, matrix)
+    # The default fit is the workspace boxes' (docs/design.md); the study's 8-point residual is kept beside it.
+    assert 0 <= result["residual_px"]["fitted"] and result["residual_px"]["limit_points"] > 0
     # The margins are the matrix's own: positive everywhere exactly when the strict check holds.
     assert all(v > 0 for v in result["margins"].values()) == result["every_diagonal_is_minimum"]
     for i, label in enumerate(result["labels"]):

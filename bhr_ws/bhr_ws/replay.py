@@ -7,9 +7,10 @@ simulated clock: each commanded pose is rendered in the simulated sit world
 tracker (:class:`bhr_perception.markers.MarkerTracker`, reset per motion), and the runner rehearses and scores
 into the Table-3 matrix. The node graph remains the measurement of record.
 
-Prints per folder the matrix and each motion's margin (:func:`bhr_imitation.table3.table3_margins`: the
-nearest other entry of its row or column over its diagonal, - 1; Table 3 holds when all are positive) and
-how many folders held; ``--json PATH`` writes everything. Options mirror ``config/imitator.yaml``.
+Prints per folder both tables (the study's: the robot against the human mapped into its view; the tracking
+table: against its own targets) with each motion's margin (:func:`bhr_imitation.table3.table3_margins`: the
+nearest other entry of its row or column over its diagonal, - 1; a table holds when all are positive) and how
+many folders held; ``--json PATH`` writes everything. Options mirror ``config/imitator.yaml``.
 See docs/findings.md, "Stage 3: imitation".
 """
 
@@ -28,11 +29,12 @@ import numpy as np
 
 from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.features import COLOURS, ImitationError
-from bhr_imitation.planning import SIZE_MAPS, VIEW_TILT_DEG
+from bhr_imitation.planning import RETARGET_FIT, SIZE_MAPS, SMOOTHING, SMOOTHING_WINDOW, VIEW_TILT_DEG
 from bhr_imitation.refine import SEEN_WEIGHT, SIZE_WEIGHT
 from bhr_imitation.rehearsal import REHEARSAL_ROUNDS
+from bhr_imitation.retarget import RETARGET_FITS, SMOOTHING_METHODS
 from bhr_imitation.runner import ImitationRunner, ImitatorParams, load_imitation
-from bhr_imitation.table3 import Table3File
+from bhr_imitation.table3 import Table3File, human_table
 
 #: The standard demonstrations' files in a run folder (written there by the imitator).
 DEMO_FOLDER = "demonstrations"
@@ -46,6 +48,9 @@ class ReplaySettings:
     size_weight: float = SIZE_WEIGHT
     seen_weight: float = SEEN_WEIGHT
     size_map: str = "local"
+    retarget_fit: str = RETARGET_FIT
+    smoothing: str = SMOOTHING
+    smoothing_window: int = SMOOTHING_WINDOW
     refine_steps: int = 200
     normalisation: str = "common"
     scope: str = "pooled"
@@ -61,6 +66,9 @@ class ReplaySettings:
             size_weight=self.size_weight,
             seen_weight=self.seen_weight,
             size_map=self.size_map,
+            retarget_fit=self.retarget_fit,
+            smoothing=self.smoothing,
+            smoothing_window=self.smoothing_window,
             refine_steps=self.refine_steps,
             dtw_normalisation=self.normalisation,
             dtw_scope=self.scope,
@@ -121,12 +129,19 @@ def replay_run(run: Path, files: list[Path], settings: ReplaySettings) -> dict[s
     for label, plan, run_ in zip(runner.labels, runner.plans, runner.executed, strict=True):
         err = np.linalg.norm((run_.features - plan.targets).reshape(-1, 2, 3)[:, :, :2], axis=2)
         position_error[label] = {c: float(np.median(err[:, k])) for k, c in enumerate(COLOURS)}
-    record = Table3File.build(runner.preparation, runner.executed, runner.scores())
+    scores = runner.scores()
+    record = Table3File.build(runner.preparation, runner.executed, scores)
+    study = human_table(runner.preparation, runner.executed, scope=scores.scope, normalisation=scores.normalisation)
     return {
         "run": str(run),
         "labels": record.labels,
         "matrix": record.matrix.tolist(),
         **record.checks(),
+        "study": {k: study[k] for k in ("matrix", "every_diagonal_is_minimum", "margins")},
+        "residual_px": {
+            "fitted": record.retargeting["residual_px"],
+            "limit_points": record.retargeting["limit_points_residual_px"],
+        },
         "lost_markers": record.lost_markers,
         "median_position_error_px": position_error,
         "rehearsal": runner.rehearsal.motions,
@@ -145,6 +160,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--size-weight", type=float, default=SIZE_WEIGHT, help="size error weight in the refinement")
     parser.add_argument("--seen-weight", type=float, default=SEEN_WEIGHT, help="keep limbs near seen poses (0 = off)")
     parser.add_argument("--size-map", choices=SIZE_MAPS, default="local", help="human -> robot size map")
+    parser.add_argument("--retarget-fit", choices=RETARGET_FITS, default=RETARGET_FIT, help="the map's 8 points")
+    parser.add_argument("--smoothing", choices=SMOOTHING_METHODS, default=SMOOTHING, help="of the human")
+    parser.add_argument("--smoothing-window", type=int, default=SMOOTHING_WINDOW, help="smoothing window (odd samples)")
     parser.add_argument("--refine-steps", type=int, default=200, help="refinement steps (0 = the plain inverse)")
     parser.add_argument("--normalisation", choices=NORMALISATIONS, default="common", help="DTW normalisation")
     parser.add_argument("--scope", choices=SCOPES, default="pooled", help="normalisation statistics")
@@ -167,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         size_weight=args.size_weight,
         seen_weight=args.seen_weight,
         size_map=args.size_map,
+        retarget_fit=args.retarget_fit,
+        smoothing=args.smoothing,
+        smoothing_window=args.smoothing_window,
         refine_steps=args.refine_steps,
         normalisation=args.normalisation,
         scope=args.scope,
@@ -187,16 +208,23 @@ def main(argv: list[str] | None = None) -> int:
                 failed.append(str(run))
                 continue
             results.append(result)
-            margins = [round(result["margins"][label], 2) for label in result["labels"]]
-            print(f"{run} ({time.monotonic() - start:.1f} s): Table 3 holds: {result['every_diagonal_is_minimum']}")
-            print(f"  {' / '.join(result['labels'])}: margins {margins}")
-            print("  " + str(np.array(result["matrix"])).replace("\n", "\n  "))
-    held = sum(r["every_diagonal_is_minimum"] for r in results)
-    smallest = [min(r["margins"].values()) for r in results]
-    summary = f"Table 3 held in {held} of {len(results)} run folders"
-    if smallest:
-        summary += f"; smallest margin per folder {np.round(smallest, 2).tolist()}"
-    print(summary)
+            residual = result["residual_px"]
+            print(
+                f"{run} ({time.monotonic() - start:.1f} s): retargeting residual {residual['fitted']:.0f} px "
+                f"(the 8 limit points' fit: {residual['limit_points']:.0f} px)"
+            )
+            for name, table in (("the study's Table 3", result["study"]), ("tracking table", result)):
+                margins = [round(table["margins"][label], 2) for label in result["labels"]]
+                print(f"  {name} holds: {table['every_diagonal_is_minimum']}")
+                print(f"    {' / '.join(result['labels'])}: margins {margins}")
+                print("    " + str(np.array(table["matrix"])).replace("\n", "\n    "))
+    for name, tables in (("the study's Table 3", [r["study"] for r in results]), ("tracking table", results)):
+        held = sum(t["every_diagonal_is_minimum"] for t in tables)
+        smallest = [min(t["margins"].values()) for t in tables]
+        summary = f"{name} held in {held} of {len(tables)} run folders"
+        if smallest:
+            summary += f"; smallest margin per folder {np.round(smallest, 2).tolist()}"
+        print(summary)
     if args.json:
         args.json.write_text(
             json.dumps({"settings": settings.__dict__, "results": results, "failed": failed}, indent=1) + "\n"

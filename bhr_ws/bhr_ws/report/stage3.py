@@ -216,13 +216,7 @@ def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[An
         if getattr(t3, k) is not None
     ]
     if residual is not None:
-        body.append(
-            tag(
-                "p",
-                f"Retargeting (2-D affine fit of the human's 8 limit points onto the robot's): RMS "
-                f"residual {residual:.1f} px.",
-            )
-        )
+        body.append(tag("p", _retargeting_text(t3.retargeting or {}, residual)))
     if per_motion:
         body += [
             tag("h4", "Per motion"),
@@ -259,6 +253,26 @@ def _dtw_json_parts(t3: Table3File, rows: list[str], cols: list[str]) -> list[An
             )
         )
     return body
+
+
+def _retargeting_text(fit: dict[str, Any], residual: float) -> str:
+    """The retargeting fit in words: which 8 points, its residual and the study's fit's, the smoothing."""
+    points = {
+        "limit_points": "the human's 8 limit points onto the robot's",
+        "workspace": "the corners of each hand's 5-95 % box over the demonstrations onto those of the robot's observed "
+        "samples",
+    }
+    kind = str(fit.get("fit", "limit_points"))
+    text = f"Retargeting (2-D affine fit of {points.get(kind, kind)}): RMS residual {residual:.1f} px"
+    study = as_float(fit.get("limit_points_residual_px"))
+    if kind != "limit_points" and study is not None:
+        text += f" (the study's fit of the 8 limit points: {study:.1f} px)"
+    smoothing = fit.get("smoothing")
+    if isinstance(smoothing, dict):
+        text += (
+            f"; the human's trajectories smoothed by {smoothing.get('method')} over {smoothing.get('window')} samples"
+        )
+    return text + "."
 
 
 def _human_table(t3: Table3File, rows: list[str], cols: list[str]) -> list[Any]:

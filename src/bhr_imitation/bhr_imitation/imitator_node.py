@@ -100,8 +100,8 @@ class Imitator(Node):
         steps = sum(len(plan.times) for plan in prep.plans)
         labels = ", ".join(f"{k} ({len(q.times)} steps)" for k, q in zip(prep.labels, prep.plans, strict=True))
         self._progress(
-            f"{len(prep.plans)} motions: {labels}; {steps * p.period_s:.1f} s of commands; retargeting residual "
-            f"{prep.retargeting.residual_px:.1f} px; joint limits from {stage2.limits_source}; "
+            f"{len(prep.plans)} motions: {labels}; {steps * p.period_s:.1f} s of commands; retargeting ({prep.fit}) "
+            f"residual {prep.retargeting.residual_px:.1f} px; joint limits from {stage2.limits_source}; "
             f"waiting for joint_states, markers and {p.wait_subscribers} joint_commands subscriber(s)"
         )
 

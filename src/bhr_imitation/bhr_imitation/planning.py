@@ -1,8 +1,9 @@
 """From BVH demonstrations to planned motions: the hands in the actor's view, one retargeting, joint angles per step.
 
 :func:`read_demonstrations` parses the BVH files and takes both hands at the control period;
-:func:`prepare_imitation` fits the retargeting once over all demonstrations (the human's 8 limit points onto
-the robot's), maps the sizes (``size_map``) and plans every motion through the inverse model;
+:func:`prepare_imitation` fits the retargeting once over all demonstrations (8 points of the human's hands onto
+the robot's: the limit points or the workspace boxes' corners, ``fit``), maps the sizes (``size_map``) and plans
+every motion through the inverse model;
 :func:`command_velocities` gives each joint command its speed. See docs/design.md, "Stage 3: imitation".
 """
 
@@ -16,15 +17,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from bhr_imitation.bvh import UNIT_SCALES, BvhError, read_bvh
 from bhr_imitation.features import ImitationError
 from bhr_imitation.hands import DEFAULT_PERIOD_S, HandError, HandTrajectories, hand_trajectories
 from bhr_imitation.retarget import (
+    RETARGET_FITS,
+    SMOOTHING_METHODS,
     HandWorkspace,
     ImitationPlan,
     RetargetError,
     Retargeting,
+    box_points,
+    fit_affine_2d,
     fit_linear_1d,
     fit_retargeting,
     plan_imitation,
@@ -35,8 +41,11 @@ from bhr_learning.stage2.limit_points import limit_points
 
 __all__ = [
     "LOCAL_SIZE_NEIGHBOURS",
+    "RETARGET_FIT",
     "SIZE_MAPS",
     "SIZE_PERCENTILES",
+    "SMOOTHING",
+    "SMOOTHING_WINDOW",
     "VIEW_TILT_DEG",
     "Demonstration",
     "Preparation",
@@ -54,6 +63,11 @@ SIZE_MAPS = ("local", "range", "limit_points")
 SIZE_PERCENTILES = (5.0, 95.0)
 #: How far the actor's view looks down (degrees; docs/design.md, "Stage 3: imitation").
 VIEW_TILT_DEG = 60.0
+#: The retargeting's 8 points and the smoothing of the human's trajectories before the map (docs/design.md,
+#: "Stage 3: imitation"; the study's: ``limit_points``, and a smoothing it does not name).
+RETARGET_FIT = "workspace"
+SMOOTHING = "savgol"
+SMOOTHING_WINDOW = 5
 
 
 # -- demonstrations ----------------------------------------------------------------------------------------
@@ -135,13 +149,21 @@ class Preparation:
     demonstrations, plans
         One per motion, in order.
     retargeting
-        The fitted map (``residual_px``: RMS of the 8 mapped human limit points against the robot's).
-    human_points
-        (8, 3) the human's limit points over all demonstrations.
+        The fitted map (``residual_px``: RMS of the 8 mapped human points against the robot's).
+    human_points, robot_points
+        (8, 3) the points the map was fitted on: the limit points over all demonstrations and stage 2's, or the
+        workspace boxes' corners (``fit``).
     size_map
-        ``"range"`` or ``"limit_points"``; ``size_fit`` holds the 8-point fit (gain, offset, rms) either way.
+        ``"local"``, ``"range"`` or ``"limit_points"``; ``size_fit`` holds the 8 points' linear fit (gain, offset,
+        rms) either way.
     joint_clamped
         Joint values clamped to the limits per motion (before refinement).
+    fit
+        :data:`~bhr_imitation.retarget.RETARGET_FITS`: which 8 points.
+    human_limit_points, limit_points_residual_px
+        The human's 8 limit points and the study's 8-point fit's residual, whichever ``fit`` was used (to compare).
+    smoothing
+        ``(method, window)`` the human's trajectories were smoothed with before the map.
     """
 
     demonstrations: list[Demonstration]
@@ -151,6 +173,11 @@ class Preparation:
     size_map: str
     size_fit: tuple[float, float, float]
     joint_clamped: list[int] = field(default_factory=list)
+    fit: str = RETARGET_FIT
+    robot_points: np.ndarray | None = None
+    human_limit_points: np.ndarray | None = None
+    limit_points_residual_px: float = math.nan
+    smoothing: tuple[str, int] = (SMOOTHING, SMOOTHING_WINDOW)
 
     @property
     def labels(self) -> list[str]:
@@ -174,28 +201,46 @@ def prepare_imitation(
     stage2: Stage2Model,
     *,
     size_map: str = "local",
-    smoothing: str = "moving_average",
-    window: int = 5,
+    fit: str = RETARGET_FIT,
+    smoothing: str = SMOOTHING,
+    window: int = SMOOTHING_WINDOW,
 ) -> Preparation:
     """Fit the retargeting once over all demonstrations and plan each motion (docs/design.md, "Stage 3: imitation").
+
+    ``fit`` ``"limit_points"`` (the study's) maps the human's 8 limit points onto stage 2's; ``"workspace"`` maps
+    the corners of each hand's percentile box over the demonstrations onto those of stage 2's observed samples
+    (:func:`~bhr_imitation.retarget.box_points`), or falls back to the limit points when stage 2 left too few
+    (``ponnet_validation.csv``; :attr:`Preparation.fit` says which was used). ``smoothing`` and ``window``
+    smooth the human's trajectories before the map (:func:`~bhr_imitation.retarget.smooth`).
 
     Raises
     ------
     ImitationError
-        The limit points cannot define the map (e.g. every demonstration keeps both hands still).
+        The points cannot define the map (e.g. every demonstration keeps both hands still).
     """
     if size_map not in SIZE_MAPS:
         raise ValueError(f"unknown size map {size_map!r}; expected one of {', '.join(SIZE_MAPS)}")
+    if fit not in RETARGET_FITS:
+        raise ValueError(f"unknown retargeting fit {fit!r}; expected one of {', '.join(RETARGET_FITS)}")
+    if smoothing not in SMOOTHING_METHODS:
+        raise ValueError(f"unknown smoothing {smoothing!r}; expected one of {', '.join(SMOOTHING_METHODS)}")
     demos = list(demonstrations)
     right = np.vstack([d.hands.right for d in demos])
     left = np.vstack([d.hands.left for d in demos])
-    human_points = limit_points(right, left, y_up=True)
     samples = stage2.workspace_samples
+    limits = limit_points(right, left, y_up=True)
+    if fit == "workspace" and samples is None:
+        fit = "limit_points"  # no observed samples to bound the robot's boxes: the study's fit (dtw.json says so)
     try:
-        retargeting = fit_retargeting(human_points, stage2.robot_points, workspace_samples=samples)
-        size_fit = fit_linear_1d(human_points[:, 2], stage2.robot_points[:, 2])
+        if fit == "workspace":
+            human_points, robot_points = box_points(right, left, y_up=True), box_points(*samples, y_up=False)
+        else:
+            human_points, robot_points = limits, stage2.robot_points
+        retargeting = fit_retargeting(human_points, robot_points, workspace_samples=samples)
+        size_fit = fit_linear_1d(human_points[:, 2], robot_points[:, 2])
+        _, limit_residual = fit_affine_2d(limits[:, :2], stage2.robot_points[:, :2])
     except RetargetError as exc:
-        raise ImitationError(f"cannot fit the retargeting from the human's limit points: {exc}") from None
+        raise ImitationError(f"cannot fit the retargeting from the human's {fit.replace('_', ' ')}: {exc}") from None
     if size_map == "local" and samples is None:
         size_map = "range"  # no observed samples to condition on: the global range map
     if size_map in ("range", "local"):
@@ -216,7 +261,20 @@ def prepare_imitation(
         else:
             plans.append(plan_imitation(demo.hands, retargeting, stage2.inverse, smoothing=smoothing, window=window))
         clamped.append(getattr(stage2.inverse, "last_clamped", 0))
-    return Preparation(demos, plans, retargeting, human_points, size_map, size_fit, clamped)
+    return Preparation(
+        demos,
+        plans,
+        retargeting,
+        human_points,
+        size_map,
+        size_fit,
+        clamped,
+        fit=fit,
+        robot_points=np.asarray(robot_points, dtype=np.float64),
+        human_limit_points=limits,
+        limit_points_residual_px=float(limit_residual),
+        smoothing=(smoothing, window),
+    )
 
 
 #: Observed samples around a target's (x, y) whose sizes bound the size asked for there (``size_map="local"``).
@@ -238,7 +296,8 @@ def _plan_local_sizes(
     of depths is reachable. The size asked for is the human's size, as a fraction of that hand's range over all
     demonstrations, placed in the band of sizes the robot's hand showed at its :data:`LOCAL_SIZE_NEIGHBOURS`
     nearest observed positions (stage 2's held-out frames), so a push still shrinks and grows, but never asks
-    for a depth the arm cannot take where it is asked to be.
+    for a depth the arm cannot take where it is asked to be (after smoothing, each size stays within the bands
+    of the steps its window covers).
     """
     result = retargeting.apply(demo.hands.features(), smoothing=smoothing, window=window)
     targets = result.targets.copy()
@@ -251,7 +310,11 @@ def _plan_local_sizes(
         nearest = np.argsort(distance, axis=1)[:, : min(LOCAL_SIZE_NEIGHBOURS, len(cloud))]
         sizes = cloud[nearest, 2]
         lo, hi = sizes.min(axis=1), sizes.max(axis=1)
-        targets[:, column] = smooth((lo + fraction * (hi - lo))[:, None], smoothing, window)[:, 0]
+        smoothed = smooth((lo + fraction * (hi - lo))[:, None], smoothing, window)[:, 0]
+        # A polynomial smoothing can overshoot: keep each size within the bands of the steps it was smoothed over.
+        span = min(window, len(lo))
+        low, high = minimum_filter1d(lo, span, mode="nearest"), maximum_filter1d(hi, span, mode="nearest")
+        targets[:, column] = np.clip(smoothed, low, high)
     names = tuple(stage2.inverse.joint_names)
     angles = np.asarray(stage2.inverse.joint_angles(targets), dtype=np.float64)
     if not np.isfinite(angles).all():

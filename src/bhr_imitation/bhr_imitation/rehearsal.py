@@ -8,7 +8,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,15 +51,16 @@ def rehearsal_plans(
     executed: Sequence[ExecutedTrajectory],
     fraction: float,
     *,
-    size_map: str = "local",
+    planning: Mapping[str, Any] | None = None,
     earlier: Sequence[tuple[ImitationPlan, ExecutedTrajectory]] = (),
 ) -> dict[int, ImitationPlan]:
     """New plans for the motions that lost a hand for more than ``fraction`` of their steps (:func:`to_rehearse`).
 
-    They are planned as :func:`prepare_imitation` plans them, with the refinement kept away from every pose where a
-    hand was lost in ``executed`` and in the ``earlier`` passes (plan, what it executed) of a previous rehearsal
-    (:func:`lost_poses`, :attr:`~bhr_imitation.refine.PonnetInverseModel.avoid`); ``fraction`` >= 1 never
-    rehearses. Returns motion index -> plan (empty when nothing is to be rehearsed).
+    They are planned as :func:`prepare_imitation` plans them (with its keywords ``planning``), with the
+    refinement kept away from every pose where a hand was lost in ``executed`` and in the ``earlier`` passes
+    (plan, what it executed) of a previous rehearsal (:func:`lost_poses`,
+    :attr:`~bhr_imitation.refine.PonnetInverseModel.avoid`); ``fraction`` >= 1 never rehearses. Returns motion
+    index -> plan (empty when nothing is to be rehearsed).
     """
     again = to_rehearse(executed, fraction)
     if not again:
@@ -67,7 +68,7 @@ def rehearsal_plans(
     inverse = stage2.inverse
     inverse.avoid = lost_poses([*plans, *(p for p, _ in earlier)], [*executed, *(e for _, e in earlier)])
     try:
-        replanned = prepare_imitation(demonstrations, stage2, size_map=size_map)
+        replanned = prepare_imitation(demonstrations, stage2, **(planning or {}))
     finally:
         inverse.avoid = None
     return {i: replanned.plans[i] for i in again}
@@ -103,13 +104,13 @@ class Rehearsal:
         executed: Sequence[ExecutedTrajectory],
         labels: Sequence[str],
         *,
-        size_map: str = "local",
+        planning: Mapping[str, Any] | None = None,
     ) -> dict[int, ImitationPlan]:
         """:func:`rehearsal_plans` for the next round, recording the passes they replace; empty when none is left."""
         if self.rounds_done >= self.rounds:
             return {}
         replanned = rehearsal_plans(
-            demonstrations, stage2, plans, executed, self.lost_fraction, size_map=size_map, earlier=self.replaced
+            demonstrations, stage2, plans, executed, self.lost_fraction, planning=planning, earlier=self.replaced
         )
         if replanned:
             self.rounds_done += 1

@@ -1,8 +1,16 @@
 """Retargeting: the human's hand trajectories mapped into the robot's camera view (stage 3).
 
-As in the study, an affine map from the human's 8 limit points to the robot's (stage 2's definition,
-:func:`bhr_learning.stage2.limit_points.limit_points`, in the order of :data:`LIMIT_POINT_NAMES`; the human's
-from all demonstrations together):
+An affine map between 8 corresponding points of the human's hands (from all demonstrations together) and the
+robot's, fitted one of two ways (:data:`RETARGET_FITS`):
+
+- ``limit_points``, the study's: each hand's leftmost, rightmost, top and bottom sample (stage 2's definition,
+  :func:`bhr_learning.stage2.limit_points.limit_points`, in the order of :data:`LIMIT_POINT_NAMES`);
+- ``workspace``: the corners of each hand's percentile box (:func:`box_points`, :data:`WORKSPACE_PERCENTILES`),
+  the human's over the demonstrations, the robot's over stage 2's observed samples. Extreme single samples
+  cluster where the hands are raised or hang, so the 8 limit points describe only a few places of a workspace;
+  a box's corners bound where most samples of each hand lie;
+
+then
 
 - position: :func:`fit_affine_2d` over the 8 (x, y) pairs, with its RMS residual in robot pixels;
 - size: :func:`fit_linear_1d`, ``s_robot = gain * s_human + offset``;
@@ -27,6 +35,16 @@ from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES
 
 WORKSPACE_KINDS = ("box", "hull")
 SMOOTHING_METHODS = ("none", "moving_average", "savgol")
+#: The point sets the retargeting can be fitted on (the study's first).
+RETARGET_FITS = ("limit_points", "workspace")
+#: The percentiles of each hand's x, y and size that bound its box in the ``workspace`` fit.
+WORKSPACE_PERCENTILES = (5.0, 95.0)
+#: Names of :func:`box_points`' 8 rows (right hand first, as in PONNET's features).
+BOX_POINT_NAMES = tuple(
+    f"{hand}_{corner}"
+    for hand in ("right", "left")
+    for corner in ("top_left", "top_right", "bottom_left", "bottom_right")
+)
 
 
 class RetargetError(ValueError):
@@ -195,6 +213,33 @@ def _clamp_to_polygon(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
     return np.where(inside[:, None], points, projected)
 
 
+def box_points(
+    right: np.ndarray, left: np.ndarray, *, y_up: bool, percentiles: tuple[float, float] = WORKSPACE_PERCENTILES
+) -> np.ndarray:
+    """(8, 3) the corners of each hand's percentile box, rows in :data:`BOX_POINT_NAMES` order.
+
+    Per hand the low and high ``percentiles`` of x and of y give the box; "top" is the highest in the scene (the
+    larger y when ``y_up``, the human's view; the smaller in image pixels). The size column holds the hand's low
+    size percentile at its two top corners and its high one at the bottom corners, so the linear size fit over
+    the rows is a fit of the hands' size percentiles (which corner holds which does not change it).
+
+    Raises
+    ------
+    RetargetError
+        A hand has no samples, not 3 columns (x, y, size), or non-finite values.
+    """
+    low, high = percentiles
+    if not 0.0 <= low < high <= 100.0:
+        raise ValueError(f"percentiles must satisfy 0 <= low < high <= 100, got {percentiles}")
+    rows = []
+    for name, given in (("right", right), ("left", left)):
+        samples = _array(given, f"{name} hand samples", 3)
+        (x0, x1), (y0, y1), (s0, s1) = (np.percentile(samples[:, k], percentiles) for k in range(3))
+        top, bottom = (y1, y0) if y_up else (y0, y1)
+        rows += [[x0, top, s0], [x1, top, s0], [x0, bottom, s1], [x1, bottom, s1]]
+    return np.array(rows, dtype=np.float64)
+
+
 def smooth(samples: np.ndarray, method: str = "moving_average", window: int = 5, polyorder: int = 2) -> np.ndarray:
     """Smooth each column of a (T, D) trajectory.
 
@@ -298,18 +343,18 @@ def fit_retargeting(
     workspace_samples: tuple[np.ndarray, np.ndarray] | None = None,
     margin: float = 0.0,
 ) -> Retargeting:
-    """Fit the human-to-robot map from the two sets of 8 limit points.
+    """Fit the human-to-robot map from two sets of 8 corresponding points.
 
     Parameters
     ----------
     human_points, robot_points
-        (8, 3) rows x, y, size in :data:`LIMIT_POINT_NAMES` order (see
-        :func:`bhr_learning.stage2.limit_points.limit_points`).
+        (8, 3) rows x, y, size: the limit points in :data:`LIMIT_POINT_NAMES` order (see
+        :func:`bhr_learning.stage2.limit_points.limit_points`) or the boxes' corners (:func:`box_points`).
     workspace
         ``"box"`` or ``"hull"``.
     workspace_samples
         Optional (right, left) clouds of robot samples (T, 3) defining the workspaces; by default each
-        hand's 4 limit points do.
+        hand's 4 robot points do.
     margin
         Grows each workspace by this many pixels.
     """
@@ -317,7 +362,7 @@ def fit_retargeting(
     robot = _array(robot_points, "robot limit points", 3)
     count = len(LIMIT_POINT_NAMES)
     if human.shape[0] != count or robot.shape[0] != count:
-        raise RetargetError(f"expected {count} limit points on each side, got {human.shape[0]} and {robot.shape[0]}")
+        raise RetargetError(f"expected {count} points on each side, got {human.shape[0]} and {robot.shape[0]}")
     affine, residual = fit_affine_2d(human[:, :2], robot[:, :2])
     gain, offset, size_residual = fit_linear_1d(human[:, 2], robot[:, 2])
     clouds = workspace_samples if workspace_samples is not None else (robot[:4], robot[4:])

@@ -29,9 +29,19 @@ from bhr_imitation.demos import write_demos
 from bhr_imitation.dtw import NORMALISATIONS, SCOPES
 from bhr_imitation.execution import ExecutedTrajectory, MarkerLog, executed_trajectory
 from bhr_imitation.features import COLOURS, ImitationError
-from bhr_imitation.planning import SIZE_MAPS, VIEW_TILT_DEG, Preparation, prepare_imitation, read_demonstrations
+from bhr_imitation.planning import (
+    RETARGET_FIT,
+    SIZE_MAPS,
+    SMOOTHING,
+    SMOOTHING_WINDOW,
+    VIEW_TILT_DEG,
+    Preparation,
+    prepare_imitation,
+    read_demonstrations,
+)
 from bhr_imitation.refine import HIDDEN_WEIGHT, SEEN_WEIGHT, SIZE_WEIGHT
 from bhr_imitation.rehearsal import REHEARSAL_ROUNDS, Rehearsal
+from bhr_imitation.retarget import RETARGET_FITS, SMOOTHING_METHODS
 from bhr_imitation.stage2_inputs import Stage2Model, load_stage2, planned_hidden_steps
 from bhr_imitation.table3 import ImitationScores, score_imitation
 from bhr_learning.stage2.poses import PoseSequence, segment_durations
@@ -60,6 +70,20 @@ class ImitatorParams:
         0.1, "Largest distance between a step and the camera frame sampled for it (s)", value_range=(0.001, 1.0)
     )
     size_map: str = param("local", f"Human -> robot size map: {' or '.join(SIZE_MAPS)}", choices=SIZE_MAPS)
+    retarget_fit: str = param(
+        RETARGET_FIT,
+        "Points the human -> robot map is fitted on: limit_points (the study's 8 extreme samples) or workspace "
+        "(the corners of each hand's 5-95 % box)",
+        choices=RETARGET_FITS,
+    )
+    smoothing: str = param(
+        SMOOTHING,
+        f"Smoothing of the human's trajectories before the map: {', '.join(SMOOTHING_METHODS)}",
+        choices=SMOOTHING_METHODS,
+    )
+    smoothing_window: int = param(
+        SMOOTHING_WINDOW, "Samples (odd, at the control period) in the smoothing window; 1 = none", value_range=(1, 99)
+    )
     dtw_scope: str = param("pooled", f"DTW normalisation statistics: {' or '.join(SCOPES)}", choices=SCOPES)
     dtw_normalisation: str = param(
         "common",
@@ -112,6 +136,20 @@ class ImitatorParams:
     def __post_init__(self) -> None:
         if isinstance(self.scale, bool) or not isinstance(self.scale, int | float | str):
             raise ImitationError(f"parameter scale: expected a number or a unit name, got {self.scale!r}")
+        if self.smoothing_window % 2 == 0:
+            raise ImitationError(
+                f"parameter smoothing_window: expected an odd number of samples, got {self.smoothing_window}"
+            )
+
+    @property
+    def planning(self) -> dict[str, Any]:
+        """:func:`~bhr_imitation.planning.prepare_imitation`'s keywords from these parameters."""
+        return {
+            "size_map": self.size_map,
+            "fit": self.retarget_fit,
+            "smoothing": self.smoothing,
+            "window": self.smoothing_window,
+        }
 
 
 #: The parameters that plan and score a run, recorded in dtw.json ``settings``.
@@ -121,6 +159,9 @@ SETTINGS = (
     "settle_s",
     "max_speed",
     "size_map",
+    "retarget_fit",
+    "smoothing",
+    "smoothing_window",
     "view_tilt_deg",
     "refine_steps",
     "size_weight",
@@ -161,7 +202,7 @@ def load_imitation(params: ImitatorParams, run_dir: Path, out: Path) -> tuple[Pr
     )
     if demos is None:
         demos = read_demonstrations(write_demos(out / "demonstrations", params.seed), scale="cm", **read)
-    return prepare_imitation(demos, stage2, size_map=params.size_map), stage2
+    return prepare_imitation(demos, stage2, **params.planning), stage2
 
 
 @dataclass(frozen=True)
@@ -360,7 +401,7 @@ class ImitationRunner:
         """Plan the motions that lost a hand again, away from where the hands were lost; True if any repeat."""
         executed = self.executed
         replanned = self.rehearsal.next_round(
-            self._prep.demonstrations, self.stage2, self.plans, executed, self.labels, size_map=self.params.size_map
+            self._prep.demonstrations, self.stage2, self.plans, executed, self.labels, planning=self.params.planning
         )
         if not replanned:
             return False

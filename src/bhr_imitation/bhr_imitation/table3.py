@@ -3,8 +3,8 @@
 Two tables, both with the robot's observed hand trajectories as rows:
 
 - the **study's Table 3** (:func:`human_table`): columns the human demonstrations mapped into the robot's view by
-  the retargeting fit alone (:func:`human_in_robot_view`: the 8-point affine for x, y and the 8-point linear fit
-  for the size; not smoothed, not clamped, no size bands), with each axis's share of the cost
+  the retargeting fit alone (:func:`human_in_robot_view`: the 8-point affine for x, y and the 8 points' linear
+  fit for the size; not smoothed, not clamped, no size bands), with each axis's share of the cost
   (:func:`axis_shares`);
 - the **tracking table** (:func:`score_imitation` of the robot against its own retargeted targets, which were
   smoothed, clamped to its workspace and sized from what it saw): how well the robot followed its commands.
@@ -33,7 +33,8 @@ from bhr_imitation.dtw import NORMALISATIONS, SCOPES, dtw, dtw_matrix, normalise
 from bhr_imitation.execution import ExecutedTrajectory
 from bhr_imitation.features import COLOURS, FEATURES
 from bhr_imitation.planning import Demonstration, Preparation
-from bhr_imitation.retarget import ImitationPlan
+from bhr_imitation.retarget import BOX_POINT_NAMES, ImitationPlan
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES
 
 __all__ = [
     "FIGURES",
@@ -45,6 +46,7 @@ __all__ = [
     "Table3FileError",
     "axis_shares",
     "figure_groups",
+    "human_columns",
     "human_in_robot_view",
     "human_table",
     "plot_figures",
@@ -123,19 +125,27 @@ def score_imitation(
     return ImitationScores(list(labels), matrix, scope, matrix_other, robot_n, human_n, paths, normalisation)
 
 
-#: What the columns of the study's Table 3 (:func:`human_table`) are.
-HUMAN_COLUMNS = (
-    "human demonstrations mapped into the robot's view by the retargeting fit (x, y: the affine fit of the 8 limit "
-    "points; size: their linear fit), not smoothed, not clamped"
-)
+#: What the columns of the study's Table 3 (:func:`human_table`) are, per retargeting fit.
+HUMAN_COLUMNS = {
+    "limit_points": "human demonstrations mapped into the robot's view by the retargeting fit (x, y: the affine fit "
+    "of the 8 limit points; size: their linear fit), not smoothed, not clamped",
+    "workspace": "human demonstrations mapped into the robot's view by the retargeting fit (x, y: the affine fit "
+    "of the corners of each hand's 5-95 % box; size: the linear fit of each hand's 5th and 95th size percentiles), "
+    "not smoothed, not clamped",
+}
+
+
+def human_columns(fit: str) -> str:
+    """:data:`HUMAN_COLUMNS` of a retargeting fit (its name for one this table does not describe)."""
+    return HUMAN_COLUMNS.get(fit, f"human demonstrations mapped into the robot's view by the {fit} fit")
 
 
 def human_in_robot_view(preparation: Preparation) -> list[np.ndarray]:
     """Each demonstration's (T, 6) hand features mapped into the robot's view by the retargeting fit alone.
 
-    x, y by the affine fit of the 8 limit points (``preparation.retargeting.affine``), the size by their linear fit
-    (``preparation.size_fit``); nothing else: no smoothing, no workspace clamping, no size map from what the robot
-    saw. These are the columns of the study's Table 3.
+    x, y by the affine fit of the 8 points (``preparation.retargeting.affine``: the limit points or the workspace
+    boxes' corners), the size by their linear fit (``preparation.size_fit``); nothing else: no smoothing, no
+    workspace clamping, no size map from what the robot saw. These are the columns of the study's Table 3.
     """
     gain, offset, _ = preparation.size_fit
     fit = dataclasses.replace(preparation.retargeting, size_gain=gain, size_offset=offset)
@@ -166,7 +176,7 @@ def human_table(
     """The study's Table 3: the robot's observed trajectories (rows) against :func:`human_in_robot_view` (columns;
     ``columns`` when the caller has them already).
 
-    Returns dtw.json's ``human`` object: ``columns`` (:data:`HUMAN_COLUMNS`), ``scope``, ``normalisation``, the
+    Returns dtw.json's ``human`` object: ``columns`` (:func:`human_columns`), ``scope``, ``normalisation``, the
     ``matrix``, its :func:`table3_checks` and ``axis_shares`` (per motion, each feature's share of the cost of the
     motion against its own demonstration; ``mean`` over the motions).
     """
@@ -184,13 +194,17 @@ def human_table(
     costed = [share for share in shares if np.isfinite(share).all()]  # a motion matched at no cost has no shares
     mean = np.mean(costed, axis=0) if costed else np.full(len(FEATURES), np.nan)
     return {
-        "columns": HUMAN_COLUMNS,
+        "columns": human_columns(preparation.fit),
         "scope": scope,
         "normalisation": normalisation,
         "matrix": np.asarray(scores.matrix, dtype=np.float64).tolist(),
         **table3_checks(scores.matrix, labels),
         "axis_shares": {**per_motion, "mean": dict(zip(FEATURES, map(float, mean), strict=True))},
     }
+
+
+def _listed(points: np.ndarray | None) -> list | None:
+    return None if points is None else np.asarray(points, dtype=np.float64).tolist()
 
 
 def table3_checks(matrix: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
@@ -330,8 +344,10 @@ class Table3File:
     human
         The study's Table 3 measured on this run (:func:`human_table`; version 2 on).
     retargeting
-        ``residual_px``, ``size_residual``, ``size_map``, ``size_gain``, ``size_offset``, ``size_fit_8_points``,
-        ``affine``, ``human_limit_points``.
+        ``fit``, ``residual_px`` (of that fit's 8 points), ``limit_points_residual_px`` (the study's fit, always),
+        ``size_residual``, ``size_map``, ``size_gain``, ``size_offset``, ``size_fit_8_points``, ``affine``,
+        ``point_names``, ``human_points``, ``robot_points``, ``smoothing`` (method, window) and
+        ``human_limit_points`` (older files: only the last, and no ``fit``: the limit points).
     clamped, joint_clamped, lost_markers, samples
         Per motion: targets clamped per hand, joint values clamped, steps with each marker lost (``red``,
         ``green``), planned ``steps`` and ``bvh_frames``.
@@ -436,14 +452,20 @@ class Table3File:
             **table3_checks(scores.matrix, labels),
             study_table3=STUDY_TABLE3,
             retargeting={
+                "fit": preparation.fit,
                 "residual_px": float(rt.residual_px),
+                "limit_points_residual_px": float(preparation.limit_points_residual_px),
                 "size_residual": float(rt.size_residual),
                 "size_map": preparation.size_map,
                 "size_gain": float(rt.size_gain),
                 "size_offset": float(rt.size_offset),
                 "size_fit_8_points": dict(zip(("gain", "offset", "rms"), preparation.size_fit, strict=True)),
                 "affine": rt.affine.tolist(),
-                "human_limit_points": preparation.human_points.tolist(),
+                "point_names": list(BOX_POINT_NAMES if preparation.fit == "workspace" else LIMIT_POINT_NAMES),
+                "human_points": _listed(preparation.human_points),
+                "robot_points": _listed(preparation.robot_points),
+                "human_limit_points": _listed(preparation.human_limit_points),
+                "smoothing": {"method": preparation.smoothing[0], "window": int(preparation.smoothing[1])},
             },
             clamped={label: plan.clamped for label, plan in zip(labels, plans, strict=True)},
             joint_clamped=dict(zip(labels, preparation.joint_clamped, strict=True)),

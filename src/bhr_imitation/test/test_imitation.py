@@ -19,7 +19,7 @@ from bhr_imitation.features import FEATURES, ImitationError
 from bhr_imitation.planning import command_velocities, prepare_imitation, read_demonstrations
 from bhr_imitation.refine import AVOID_RADIUS, PonnetInverseModel
 from bhr_imitation.rehearsal import lost_poses, rehearsal_plans, to_rehearse
-from bhr_imitation.retarget import ImitationPlan
+from bhr_imitation.retarget import BOX_POINT_NAMES, ImitationPlan
 from bhr_imitation.stage2_inputs import Stage2Model, load_stage2
 from bhr_imitation.table3 import (
     TABLE3_VERSION,
@@ -31,7 +31,7 @@ from bhr_imitation.table3 import (
     table3_margins,
     write_results,
 )
-from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES
+from bhr_learning.stage2.limit_points import LIMIT_POINT_NAMES, limit_points
 
 
 # -- executed trajectory ---------------------------------------------------------------------------------------
@@ -145,6 +145,11 @@ def demos(tmp_path_factory):
     return read_demonstrations(write_demos(folder, seed=3), scale="cm")
 
 
+def human_hands(demos) -> tuple[np.ndarray, np.ndarray]:
+    """Every demonstration's right and left hand samples, stacked."""
+    return tuple(np.vstack([getattr(d.hands, name) for d in demos]) for name in ("right", "left"))
+
+
 def test_an_inverse_without_a_visibility_model_expects_nothing_hidden(demos, tmp_path):
     from bhr_imitation.stage2_inputs import planned_hidden_steps
 
@@ -167,6 +172,32 @@ def test_prepare_fits_once_over_all_demonstrations(demos, tmp_path):
     np.testing.assert_allclose(mapped, np.percentile(robot, [5, 95]))
     fitted = prepare_imitation(demos, stub_stage2(tmp_path), size_map="limit_points")
     assert fitted.retargeting.size_gain == pytest.approx(fitted.size_fit[0])
+
+
+def test_the_workspace_fit_maps_the_hands_boxes_and_keeps_the_studys_residual(demos, tmp_path):
+    stage2 = stub_stage2(tmp_path)
+    study = prepare_imitation(demos, stage2, fit="limit_points")
+    prep = prepare_imitation(demos, stage2, fit="workspace", smoothing="savgol", window=7)
+    assert (prep.fit, study.fit) == ("workspace", "limit_points") and prep.smoothing == ("savgol", 7)
+    assert prepare_imitation(demos, stage2).fit == "workspace"  # the default
+    assert prep.limit_points_residual_px == pytest.approx(study.retargeting.residual_px)
+    # The 8 corners: per hand the 5th / 95th percentiles of x and y over every demonstration (human: y up).
+    for c, human in enumerate(human_hands(demos)):
+        (x0, x1), (y0, y1) = np.percentile(human[:, 0], [5, 95]), np.percentile(human[:, 1], [5, 95])
+        np.testing.assert_allclose(prep.human_points[4 * c : 4 * c + 4, :2], [[x0, y1], [x1, y1], [x0, y0], [x1, y0]])
+        robot = stage2.workspace_samples[c]
+        (u0, u1), (v0, v1) = np.percentile(robot[:, 0], [5, 95]), np.percentile(robot[:, 1], [5, 95])
+        np.testing.assert_allclose(prep.robot_points[4 * c : 4 * c + 4, :2], [[u0, v0], [u1, v0], [u0, v1], [u1, v1]])
+    # Its residual is the RMS distance of the mapped human corners from the robot's.
+    mapped = prep.human_points[:, :2] @ prep.retargeting.affine[:, :2].T + prep.retargeting.affine[:, 2]
+    rms = np.sqrt(np.mean(np.sum((mapped - prep.robot_points[:, :2]) ** 2, axis=1)))
+    assert prep.retargeting.residual_px == pytest.approx(rms)
+    # The human's top corners land near the robot's top (small image y) and the bottom ones near its bottom.
+    assert mapped[[0, 1, 4, 5], 1].max() < mapped[[2, 3, 6, 7], 1].min()
+    # Without stage 2's observed samples there are no robot boxes: the study's fit, and the record says so.
+    assert prepare_imitation(demos, stub_stage2(tmp_path, with_samples=False), fit="workspace").fit == "limit_points"
+    with pytest.raises(ValueError, match="limit_points, workspace"):
+        prepare_imitation(demos, stage2, fit="hull")
 
 
 def test_local_size_map_asks_only_for_sizes_seen_near_each_position(demos, tmp_path):
@@ -229,6 +260,12 @@ def test_score_and_write_results(demos, tmp_path):
     assert saved["lost_markers"]["push"] == {"red": 0, "green": 1}
     assert saved["study_table3"]["diagonal"]["lift-right"] == 2.69
     assert saved["samples"]["pull"]["steps"] == len(prep.plans[1].times)
+    fit = saved["retargeting"]
+    assert fit["fit"] == "workspace" and fit["point_names"] == list(BOX_POINT_NAMES)
+    assert fit["smoothing"] == {"method": "savgol", "window": 5}
+    np.testing.assert_allclose(fit["human_points"], prep.human_points)
+    np.testing.assert_allclose(fit["human_limit_points"], limit_points(*human_hands(demos), y_up=True))
+    assert fit["limit_points_residual_px"] != fit["residual_px"]
     with open(tmp_path / "out" / "dtw.csv", newline="") as handle:
         rows = list(csv.reader(handle))
     assert rows[0][1:] == prep.labels and [r[0] for r in rows[1:]] == prep.labels
@@ -360,7 +397,7 @@ def test_a_second_rehearsal_avoids_the_poses_lost_in_every_earlier_pass(monkeypa
     lost_again = ExecutedTrajectory(times, np.zeros((4, 6)), np.array([[0, 0], [1, 0], [1, 0], [1, 0]], bool))
     seen = {}
 
-    def replan(demonstrations, stage2, size_map):
+    def replan(demonstrations, stage2, **planning):
         seen["avoid"] = stage2.inverse.avoid
         return SimpleNamespace(plans=["replanned"])
 

@@ -7,9 +7,11 @@ import pytest
 
 from bhr_imitation.hands import HandTrajectories
 from bhr_imitation.retarget import (
+    BOX_POINT_NAMES,
     HandWorkspace,
     RetargetError,
     apply_affine_2d,
+    box_points,
     convex_hull,
     fit_affine_2d,
     fit_linear_1d,
@@ -127,6 +129,57 @@ def test_smoothing():
         smooth(step, "kalman")
 
 
+def test_smoothing_keeps_a_wave_that_a_moving_average_halves():
+    """A sine at 0.16 cycles per sample (the real wave clip's 1.28 Hz at the 125 ms control period)."""
+    f = 0.16
+    wave = np.sin(2 * np.pi * f * np.arange(200))[:, None]
+    middle = slice(20, 180)
+
+    def gain(smoothed: np.ndarray) -> float:
+        return float(np.std(smoothed[middle]) / np.std(wave[middle]))
+
+    # A centred mean of 5 samples has the gain sin(5 pi f) / (5 sin(pi f)) at frequency f: 0.34 here.
+    assert gain(smooth(wave, "moving_average", 5)) == pytest.approx(
+        np.sin(5 * np.pi * f) / (5 * np.sin(np.pi * f)), abs=0.01
+    )
+    assert gain(smooth(wave, "moving_average", 5)) < 0.4
+    # A quadratic fit over 5 samples keeps most of it.
+    assert gain(smooth(wave, "savgol", 5, 2)) > 0.85
+
+
+def test_box_points_are_each_hands_percentile_corners():
+    grid = np.arange(101.0)  # percentiles 5 and 95 of 0..100 are 5 and 95
+    right = np.column_stack([grid, 2 * grid, 30 + grid / 10])
+    left = np.column_stack([grid - 200, grid, 20 + grid / 10])
+    assert BOX_POINT_NAMES[:4] == ("right_top_left", "right_top_right", "right_bottom_left", "right_bottom_right")
+    up = box_points(right, left, y_up=True)
+    np.testing.assert_allclose(
+        up[:4], [[5, 190, 30.5], [95, 190, 30.5], [5, 10, 39.5], [95, 10, 39.5]]
+    )  # top = the larger y when y points up
+    np.testing.assert_allclose(up[4:, :2], [[-195, 95], [-105, 95], [-195, 5], [-105, 5]])
+    down = box_points(right, left, y_up=False, percentiles=(0.0, 100.0))
+    np.testing.assert_allclose(down[:4, :2], [[0, 0], [100, 0], [0, 200], [100, 200]])  # image px: top = smallest y
+    with pytest.raises(RetargetError, match="left hand samples"):
+        box_points(right, left[:, :2], y_up=True)
+    with pytest.raises(ValueError, match="percentiles"):
+        box_points(right, left, y_up=True, percentiles=(95.0, 5.0))
+
+
+def test_box_corners_recover_a_scale_and_shift_between_two_clouds():
+    """The human's view (y up, metres) and the robot's image (y down, px): each axis scaled and shifted, y flipped."""
+    rng = np.random.default_rng(5)
+    right = np.column_stack([rng.uniform(0.0, 0.3, 300), rng.normal(0.1, 0.2, 300), rng.uniform(0.4, 0.9, 300)])
+    left = np.column_stack([rng.uniform(-0.3, 0.0, 300), rng.normal(0.0, 0.25, 300), rng.uniform(0.4, 0.9, 300)])
+    truth = np.array([[800.0, 0.0, 320.0], [0.0, -400.0, 260.0]])
+
+    def seen(hand: np.ndarray) -> np.ndarray:
+        return np.column_stack([apply_affine_2d(truth, hand[:, :2]), 50 * hand[:, 2] + 5])
+
+    fit = fit_retargeting(box_points(right, left, y_up=True), box_points(seen(right), seen(left), y_up=False))
+    np.testing.assert_allclose(fit.affine, truth, atol=1e-9)
+    assert fit.residual_px < 1e-9 and (fit.size_gain, fit.size_offset) == pytest.approx((50.0, 5.0))
+
+
 def square_hand(centre_x: float, scale: float, y_up: bool) -> np.ndarray:
     """A hand tracing a diamond (leftmost, rightmost, top, bottom) with sizes 1..4."""
     sign = 1.0 if y_up else -1.0
@@ -157,7 +210,7 @@ def test_fit_retargeting_maps_limits_onto_limits_and_clamps():
     result = fit.apply(features, smoothing="none")
     assert result.clamped_counts == {"right": 2, "left": 0}
     np.testing.assert_allclose(result.targets[-1, :2], [620.0, 240.0], atol=1e-9)  # the rightmost vertex
-    with pytest.raises(RetargetError, match="8 limit points"):
+    with pytest.raises(RetargetError, match="expected 8 points on each side"):
         fit_retargeting(human[:6], robot[:6])
     with pytest.raises(RetargetError, match=r"\(T, 6\)"):
         fit.apply(np.zeros((3, 7)))

@@ -27,7 +27,7 @@ def plan(steps: int, first: float) -> ImitationPlan:
     return ImitationPlan(PERIOD * np.arange(steps), np.tile(np.arange(steps)[:, None], (1, 6)), angles, NAMES, {})
 
 
-def runner_of(plans, *, fraction=1.0, rounds=1, wall=None, say=None) -> ImitationRunner:
+def runner_of(plans, *, fraction=1.0, rounds=1, wall=None, say=None, **options) -> ImitationRunner:
     demos = [SimpleNamespace(label=label) for label in ("a", "b", "c")[: len(plans)]]
     prep = Preparation(demos, plans, None, np.zeros((8, 3)), "local", (1.0, 0.0, 0.0), [0] * len(plans))
     params = ImitatorParams(
@@ -37,6 +37,7 @@ def runner_of(plans, *, fraction=1.0, rounds=1, wall=None, say=None) -> Imitatio
         marker_tolerance_s=0.01,
         rehearse_lost_fraction=fraction,
         rehearsal_rounds=rounds,
+        **options,
     )
     stage2 = SimpleNamespace(inverse=SimpleNamespace(avoid=None))
     clock = wall if wall is not None else (lambda: 0.0)
@@ -128,10 +129,16 @@ def test_the_tail_gives_up_waiting_after_the_wall_timeout():
 
 
 def test_a_motion_that_lost_a_hand_is_planned_again_and_repeated(monkeypatch):
-    again = plan(2, 0.3)
-    monkeypatch.setattr(rehearsal, "prepare_imitation", lambda d, s, size_map: SimpleNamespace(plans=[None, again]))
+    again, planned = plan(2, 0.3), []
+
+    def replan(demonstrations, stage2, **planning):
+        planned.append(planning)
+        return SimpleNamespace(plans=[None, again])
+
+    monkeypatch.setattr(rehearsal, "prepare_imitation", replan)
     said = []
-    runner = runner_of([plan(2, 0.0), plan(2, 0.1)], fraction=0.5, say=said.append)
+    options = {"retarget_fit": "workspace", "smoothing": "savgol", "smoothing_window": 7, "size_map": "range"}
+    runner = runner_of([plan(2, 0.0), plan(2, 0.1)], fraction=0.5, say=said.append, **options)
     runner.observe_joints([0.0, 0.0])
     runner.start(0.0)
     drive(runner, 0.0, until=3.5, lost={("b", "green")})
@@ -142,6 +149,8 @@ def test_a_motion_that_lost_a_hand_is_planned_again_and_repeated(monkeypatch):
         "where it was lost, and repeated"
     )
     assert said[-2].startswith("motion 2/2 b: 2 steps") and said[-1].startswith("all motions done")
+    # The rehearsal is planned as the first pass was: the same fit, smoothing and size map.
+    assert planned == [{"fit": "workspace", "smoothing": "savgol", "window": 7, "size_map": "range"}]
     labels = [k.motion for _, k in ticks if k.motion is not None]
     assert labels == ["b", ""]
     repeat = [k.command for _, k in ticks if k.step is not None]

@@ -54,7 +54,7 @@ def demos(tmp_path_factory):
 def test_the_human_columns_are_the_retargeting_fit_alone(demos, tmp_path):
     # A tiny workspace clamps nearly every target; the study's columns must not see that.
     tiny = (np.array([[440, 240, 45], [460, 260, 55]], float), np.array([[180, 240, 45], [200, 260, 55]], float))
-    prep = prepare_imitation(demos, stage2(tmp_path, tiny), size_map="range")
+    prep = prepare_imitation(demos, stage2(tmp_path, tiny), size_map="range", fit="limit_points")
     human = prep.human_points
     # The 8-point fits written out: x, y = [hx, hy, 1] @ A (least squares), size = gain * hs + offset.
     design = np.column_stack([human[:, :2], np.ones(8)])
@@ -81,13 +81,13 @@ def test_axis_shares_on_a_hand_made_path():
 
 def test_a_robot_that_follows_its_clamped_targets_is_scored_against_the_human(demos, tmp_path):
     tiny = (np.array([[440, 240, 45], [460, 260, 55]], float), np.array([[180, 240, 45], [200, 260, 55]], float))
-    prep = prepare_imitation(demos, stage2(tmp_path, tiny), size_map="range")
+    prep = prepare_imitation(demos, stage2(tmp_path, tiny), size_map="range", fit="limit_points")
     on_targets = [ExecutedTrajectory(p.times, p.targets.copy(), np.zeros((len(p.times), 2), bool)) for p in prep.plans]
     study = human_table(prep, on_targets)
     tracking = score_imitation([e.features for e in on_targets], [p.targets for p in prep.plans], prep.labels)
     assert np.allclose(np.diag(tracking.matrix), 0.0)  # perfect tracking of its own commands ...
     assert min(np.diag(np.array(study["matrix"]))) > 0.05  # ... is not the human's motion
-    assert study["columns"] == HUMAN_COLUMNS and study["normalisation"] == "common"
+    assert study["columns"] == HUMAN_COLUMNS["limit_points"] and study["normalisation"] == "common"
     for label in prep.labels:
         assert sum(study["axis_shares"][label].values()) == pytest.approx(1.0)
     # A robot whose hands went exactly where the mapped human's went: every diagonal entry 0, each the minimum.
