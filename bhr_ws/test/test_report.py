@@ -127,7 +127,13 @@ def write_stage3(run: Path) -> None:
         matrices={"pooled": np.array(matrix), "series": np.array(series)},
         every_diagonal_is_minimum=True,
         study_table3={"labels": LABELS, "diagonal": dict(zip(LABELS, [1.22, 1.6, 1.62, 2.69], strict=True))},
-        retargeting={"residual_px": 3.4, "affine": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]},
+        retargeting={
+            "fit": "workspace",
+            "residual_px": 3.4,
+            "limit_points_residual_px": 140.2,
+            "smoothing": {"method": "savgol", "window": 5},
+            "affine": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        },
         clamped={label: {"right": 0, "left": 2} for label in LABELS},
         lost_markers={label: {"red": 1, "green": 0} for label in LABELS},
         samples={label: {"steps": 30, "bvh_frames": 400} for label in LABELS},
@@ -292,7 +298,8 @@ def test_full_run_shows_every_figure_and_the_studys_numbers(full_run):
     table3 = page[page.index("Table 3: DTW") :]
     assert re.search(r'v-matched">matched</span> every robot motion \(4\)', table3)
     assert "columns: the robot&#x27;s own retargeted targets (tracking table)" in table3
-    assert "RMS residual 3.4 px" in table3
+    assert "RMS residual 3.4 px" in table3 and "5-95 % box" in table3
+    assert "fit of the 8 limit points: 140.2 px" in table3 and "smoothed (savgol) over 5 samples" in table3
     study = table3[table3.index("Table 3 as the study defines it") :]
     assert "Columns: the mapped human; every axis centred" in study
     assert "Every diagonal the minimum of its row and column: False." in study

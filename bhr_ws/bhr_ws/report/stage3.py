@@ -269,9 +269,8 @@ def _retargeting_text(fit: dict[str, Any], residual: float) -> str:
         text += f" (the study's fit of the 8 limit points: {study:.1f} px)"
     smoothing = fit.get("smoothing")
     if isinstance(smoothing, dict):
-        text += (
-            f"; the human's trajectories smoothed by {smoothing.get('method')} over {smoothing.get('window')} samples"
-        )
+        method, window = smoothing.get("method"), smoothing.get("window")
+        text += f"; the human's trajectories smoothed ({method}) over {window} samples"
     return text + "."
 
 
