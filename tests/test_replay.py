@@ -32,7 +32,7 @@ def test_replay_scores_the_generated_demonstrations(stage2_run, tmp_path, capsys
     study = np.array(result["study"]["matrix"])  # the robot against the mapped human: not its own targets
     assert study.shape == (4, 4) and np.isfinite(study).all() and not np.allclose(study, matrix)
     # The default fit is the workspace boxes' (docs/design.md); the study's 8-point residual is kept beside it.
-    assert 0 <= result["residual_px"]["fitted"] and result["residual_px"]["limit_points"] > 0
+    assert result["residual_px"]["fitted"] >= 0 and result["residual_px"]["limit_points"] > 0
     # The margins are the matrix's own: positive everywhere exactly when the strict check holds.
     assert all(v > 0 for v in result["margins"].values()) == result["every_diagonal_is_minimum"]
     for i, label in enumerate(result["labels"]):
