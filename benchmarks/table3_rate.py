@@ -9,6 +9,8 @@ the other arm, servo and camera timing), so no single test can check it: this sc
 
 - ``--seeds 100-119`` runs ``bhr demo --quick --seed S --out OUT/seed-S`` for each seed, one after the other
   (each demo leases its own ROS domains), then tallies the runs;
+- ``--worlds 200-209`` does the same on the simulated worlds ``random:N`` (stage 1's world axes: start pose,
+  wiring, mounting, build, servo and camera faults; ``bhr_ws.worlds``), seed N, into ``OUT/world-N``;
 - ``--runs DIR ...`` tallies run folders that already exist (each with a ``dtw.json``);
 - ``--runs DIR ... --imitate OUT`` first runs stage 3 again on each run folder's stage-2 outputs
   (``bhr imitate --run DIR --seed <its seed> --out OUT/<its name>``, with every ``--param NAME=VALUE`` given),
@@ -52,23 +54,26 @@ def seed_range(text: str) -> list[int]:
     return seeds
 
 
-def run_demos(seeds: list[int], out: Path) -> list[Path]:
-    """One quick demo per seed into ``out/seed-S``; returns the run folders (a failed demo is reported)."""
+def run_demos(seeds: list[int], out: Path, *, worlds: bool = False) -> list[Path]:
+    """One quick demo per seed into ``out/seed-S`` (``worlds``: on the simulated world ``random:S`` too, into
+    ``out/world-S``); returns the run folders (a failed demo is reported)."""
     bhr = str(Path(sys.executable).with_name("bhr"))
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     runs = []
     for seed in seeds:
-        run = out / f"seed-{seed}"
+        run = out / f"{'world' if worlds else 'seed'}-{seed}"
         started = time.monotonic()
+        world = ["--world", f"random:{seed}"] if worlds else []
         result = subprocess.run(
-            [bhr, "demo", "--quick", "--seed", str(seed), "--out", str(run)],
+            [bhr, "demo", "--quick", "--seed", str(seed), *world, "--out", str(run)],
             env=env,
             capture_output=True,
             text=True,
             check=False,
         )
         status = "ok" if result.returncode == 0 else f"FAILED (exit {result.returncode})"
-        print(f"seed {seed}: demo {status} in {time.monotonic() - started:.0f} s -> {run}", flush=True)
+        where = f"world random:{seed}" if worlds else f"seed {seed}"
+        print(f"{where}: demo {status} in {time.monotonic() - started:.0f} s -> {run}", flush=True)
         runs.append(run)
     return runs
 
@@ -182,6 +187,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--seeds", type=seed_range, help="run a quick demo per seed, e.g. 100-119")
+    source.add_argument(
+        "--worlds", type=seed_range, help="run a quick demo per simulated world random:N (seed N), e.g. 200-209"
+    )
     source.add_argument("--runs", type=Path, nargs="+", help="run folders that already hold a dtw.json")
     parser.add_argument("--out", type=Path, default=Path("table3_runs"), help="where --seeds puts its run folders")
     parser.add_argument("--imitate", type=Path, metavar="OUT", help="with --runs: run stage 3 again into OUT first")
@@ -192,7 +200,10 @@ def main() -> None:
         parser.error("--imitate takes the run folders of --runs")
     if args.bvh and not args.imitate:
         parser.error("--bvh needs --imitate (the demonstrations of a new stage 3)")
-    runs = run_demos(args.seeds, args.out) if args.seeds else args.runs
+    if args.seeds or args.worlds:
+        runs = run_demos(args.seeds or args.worlds, args.out, worlds=bool(args.worlds))
+    else:
+        runs = args.runs
     if args.imitate:
         runs = imitate_again(runs, args.imitate, args.param, args.bvh)
     tables, read = [], []
