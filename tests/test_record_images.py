@@ -97,9 +97,10 @@ def test_images_are_recorded_only_with_the_flag(ros_graph, tmp_path):
             ros_graph, bag, ["joint_states"], timing, f"recorder_{bag.name}", ["joint_states"], flag
         )
         seen = len(images.messages)
-        # About a second of frames while recording (the first may come before the publisher has matched the
-        # recorder, which the graph shows subscribed already).
-        images.wait(seen + 10, timeout=60)
+        # Five seconds of frames while recording: the graph shows the recorder subscribed before the publishers
+        # have matched it, and on a loaded machine (the tests run two at a time) one second once gave a bag
+        # without a single joint state.
+        images.wait(seen + 25, timeout=60)
         recording.stop(say)
         bags[flag] = bag
 
