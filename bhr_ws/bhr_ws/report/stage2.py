@@ -307,8 +307,9 @@ def _limit_points(run: RunFolder) -> Markup:
     rel = "limit_points.yaml"
     points = run.limit_points()
     shows = (
-        "Each hand's leftmost, rightmost, top and bottom image point over the explored workspace: stage 3 maps "
-        "the human's 8 limit points onto these."
+        "Each hand's leftmost, rightmost, top and bottom image point over the explored workspace: with "
+        "retarget_fit limit_points (the study's fit) stage 3 maps the human's 8 limit points onto these; by default "
+        "it fits the corners of each hand's 5-95 % box instead (Table 3 section)."
     )
     study = "The robot's 8 limit points (extremes of the hands) are the targets of the 2-D affine retargeting."
     if points is None:
