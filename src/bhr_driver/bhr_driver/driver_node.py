@@ -5,16 +5,22 @@ late timer tick runs the cycles it missed: :class:`~bhr_driver.sync_loop.CycleSc
 :class:`~bhr_driver.sync_loop.ServoChain` (ROS-free); this module converts messages and parameters at the
 edges and, with ``port:=sim``, runs the simulated chain in this process. ``rate_hz``, the failure and recovery
 knobs and ``diagnostics_period_s`` are live (``ros2 param set`` changes the running bus cycle); the port, baud,
-files and simulation settings are read-only. See docs/design.md, "Robot I/O" and "Live parameters".
+files and simulation settings are read-only. Readings are stamped when they are taken; under simulated time,
+with the simulated time read between ``/clock`` messages (:mod:`bhr_driver.sim_time`). See docs/design.md,
+"Robot I/O" and "Live parameters".
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import time
 from dataclasses import dataclass
 
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from bhr_driver import sim
@@ -24,6 +30,7 @@ from bhr_driver.params import param
 from bhr_driver.robot_model import RobotDescription
 from bhr_driver.sim.chain import SimChain, SimClock, load_sim_config
 from bhr_driver.sim.ros_outputs import SimOutputs
+from bhr_driver.sim_time import SimTimeEstimate
 from bhr_driver.sync_loop import ChainSettings, CycleSchedule, DriverError, ServoChain
 from bhr_driver.transport import SerialTransport, TransportError
 
@@ -120,6 +127,14 @@ class DynamixelDriver(Node):
         )
 
         self._states_pub = self.create_publisher(JointState, "joint_states", 10)
+        # Under simulated time the node clock is the last /clock processed, tens of ms late on a busy machine:
+        # readings are stamped with the simulated time read between messages (bhr_driver.sim_time).
+        self.sim_time: SimTimeEstimate | None = None
+        if self.get_parameter("use_sim_time").value:
+            self.sim_time = SimTimeEstimate()
+            # Depth 1: after a stall only the newest message counts (the queued ones say less, and late).
+            qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+            self.create_subscription(Clock, "/clock", self._on_clock, qos)
         self.create_subscription(JointState, "joint_commands", self._on_command, 10)
         # The timer ticks at the cycle rate; the schedule runs the cycles a late tick missed (rcl's timers drop
         # them), so joint_states keeps its rate on a loaded machine or under a jumpy simulated /clock.
@@ -156,6 +171,17 @@ class DynamixelDriver(Node):
         elif clamped:
             self.get_logger().debug(f"joint_commands: targets clamped to the limits for {clamped}")
 
+    def _on_clock(self, msg: Clock) -> None:
+        self.sim_time.observe(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec, time.monotonic_ns())
+
+    def _reading_stamp(self):
+        """The time a reading just taken was taken at, on the node's time base."""
+        now = self.get_clock().now()
+        if self.sim_time is None:
+            return now.to_msg()
+        stamp_ns = self.sim_time.now(time.monotonic_ns(), now.nanoseconds)
+        return Time(nanoseconds=stamp_ns, clock_type=now.clock_type).to_msg()
+
     def _on_tick(self) -> None:
         skipped = self._schedule.skipped
         for _ in range(self._schedule.due(self.get_clock().now().nanoseconds)):
@@ -181,7 +207,7 @@ class DynamixelDriver(Node):
         if not result.fresh:
             return
         msg = JointState()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self._reading_stamp()
         msg.name, msg.position, msg.velocity, msg.effort = result.readings()
         self._states_pub.publish(msg)
 

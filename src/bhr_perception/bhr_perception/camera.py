@@ -276,18 +276,30 @@ class SimulatedView:
         self._known = set(robot.joint_names)
         self._warned: set[str] = set()
         self.joint_messages = 0
+        #: Stamp (ns) of the newest joint state taken: the time the pose rendered was the robot's (None: the
+        #: power-on pose, no joint state yet).
+        self.pose_stamp_ns: int | None = None
 
-    def follow(self, names: Iterable[str], positions: Iterable[float]) -> list[str]:
-        """Take the finite angles of known joints; returns the unknown names not reported before."""
+    def follow(self, names: Iterable[str], positions: Iterable[float], stamp_ns: int | None = None) -> list[str]:
+        """Take the finite angles of known joints, true at ``stamp_ns``; returns the unknown names not reported before.
+
+        A message older than the pose already taken is ignored (the pose stays the newest one).
+        """
+        if stamp_ns is not None and self.pose_stamp_ns is not None and stamp_ns < self.pose_stamp_ns:
+            return []
         new_unknown = []
+        took = False
         for name, position in zip(names, positions, strict=False):
             if name in self._known:
                 if math.isfinite(position):
                     self.angles[name] = float(position)
+                    took = True
             elif name not in self._warned:
                 self._warned.add(name)
                 new_unknown.append(name)
         self.joint_messages += 1
+        if took and stamp_ns is not None:
+            self.pose_stamp_ns = int(stamp_ns)
         return new_unknown
 
     def render(self, t: float) -> Frame:

@@ -1,7 +1,9 @@
 """The ``camera`` node: the head camera on ``camera/image_raw``, from a USB device, a video file or the simulation.
 
 First stage of perception: egomotion (stage 1) and the marker tracker (stages 2, 3) subscribe to its images
-(``rgb8``, stamped at capture on the node clock, :data:`~bhr_driver.node_utils.IMAGE_QOS`). With
+(``rgb8``, :data:`~bhr_driver.node_utils.IMAGE_QOS`), stamped with the time the view shows: a device's or
+file's frame when it is captured, on the node clock; a simulated frame with the stamp of the joint state whose
+pose it renders (when that is newer than the last frame's). With
 ``source:=sim`` and ``publish_truth`` it also publishes the render's ground truth on ``camera/sim/fixation``
 (crawl) or ``camera/sim/markers`` (sit). The sources are in :mod:`bhr_perception.camera`; this module
 converts messages and parameters at the edges. See docs/design.md, "Perception".
@@ -13,6 +15,7 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import ImageMarker
@@ -76,6 +79,8 @@ class CameraNode(Node):
         topic = params.joint_states_topic
         self.create_subscription(JointState, topic, self._on_joint_states, 10)
         self._start_time = self.get_clock().now()
+        self._last_stamp_ns = -1
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self.create_timer(1.0 / params.rate_hz, self._on_sim_tick)
         self.get_logger().info(
             f"rendering the {params.scene} scene at {params.rate_hz:g} Hz from {self.resolve_topic_name(topic)} "
@@ -95,15 +100,26 @@ class CameraNode(Node):
         return False
 
     def _on_joint_states(self, msg: JointState) -> None:
-        for name in self._view.follow(msg.name, msg.position):
+        # The pose's stamp is on the simulation's time base: it stamps frames only when this node runs on it too.
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec if self._sim_time else 0
+        for name in self._view.follow(msg.name, msg.position, stamp_ns or None):
             self.get_logger().warning(f"joint {name!r} on joint states is not in the robot description; ignored")
 
     def _on_sim_tick(self) -> None:
         if self._still_waiting():
             return
         now = self.get_clock().now()
+        # Stamped with the time the rendered pose was the robot's (the exposure of a real camera), where the node
+        # clock, the last /clock processed, can be tens of ms past it on a busy machine. With no new pose since
+        # the last frame (none yet, or the joint states stalled) the pose stands and the frame is stamped now.
+        pose_ns = self._view.pose_stamp_ns
+        fresh = pose_ns is not None and pose_ns > self._last_stamp_ns
+        stamp_ns = pose_ns if fresh else now.nanoseconds
+        if stamp_ns <= self._last_stamp_ns:
+            return  # the node clock is behind the last pose's stamp: this tick has nothing newer to show
+        self._last_stamp_ns = stamp_ns
         frame = self._view.render((now - self._start_time).nanoseconds * 1e-9)
-        stamp = now.to_msg()
+        stamp = Time(nanoseconds=stamp_ns, clock_type=now.clock_type).to_msg()
         self._publish_image(frame.image, stamp)
         self._publish_truth(frame, stamp)
 

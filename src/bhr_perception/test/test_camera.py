@@ -120,6 +120,19 @@ def test_the_simulated_view_follows_known_finite_joints():
     assert view.render(-1.0).image.shape == (480, 640, 3)
 
 
+def test_the_simulated_view_keeps_the_time_its_pose_was_true():
+    view = SimulatedView(CameraParams())
+    assert view.pose_stamp_ns is None  # the power-on pose: no time to give
+    view.follow(["r_elbow"], [0.3], 2_000)
+    assert view.pose_stamp_ns == 2_000
+    view.follow(["r_elbow"], [0.1], 1_000)  # older than the pose taken (delivered out of order): ignored
+    assert view.angles["r_elbow"] == 0.3 and view.pose_stamp_ns == 2_000
+    view.follow(["tail"], [0.2], 3_000)  # nothing known in it: the pose, and its time, stand
+    assert view.pose_stamp_ns == 2_000
+    view.follow(["r_elbow"], [0.5], 3_000)
+    assert view.angles["r_elbow"] == 0.5 and view.pose_stamp_ns == 3_000
+
+
 def test_the_power_on_pose_comes_from_the_sim_config_parameter(tmp_path):
     import yaml
 
