@@ -17,6 +17,7 @@ their data; at 2x about 4 % do.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -130,9 +131,15 @@ def check_recording(bag: Path, trials: int) -> None:
 
     with open_bag(bag) as reader:
         markers = [msg.data for _, msg in reader.decoded(["/babble/trial"])]
-        fixation_stamps = {_stamp(msg) for _, msg in reader.decoded(["/egomotion/fixation"])}
+        first_trial = next(_stamp(msg) for _, msg in reader.decoded(["/babble/trial"]) if msg.data == 0)
+        fixations = [(_stamp(msg), msg.point) for _, msg in reader.decoded(["/egomotion/fixation"])]
+        fixation_stamps = {stamp for stamp, _ in fixations}
         rotations = [(_stamp(msg), msg.vector) for _, msg in reader.decoded(["/egomotion/rotation"])]
     assert markers == [*range(trials), -1]
+    # Every session starts from the image centre (the demo re-centres the fixation before each babbler starts;
+    # the robot is still until the first trial).
+    start = min(fixations, key=lambda f: abs(f[0] - first_trial))[1]
+    assert math.hypot(start.x, start.y) < 5.0, f"the session's fixation starts at ({start.x:.1f}, {start.y:.1f})"
     # One rotation per frame, stamped like its fixation (the image's capture time); only z is estimated.
     assert len({stamp for stamp, _ in rotations} & fixation_stamps) >= 0.9 * len(fixation_stamps) > 0
     assert all(v.x == 0.0 and v.y == 0.0 for _, v in rotations)

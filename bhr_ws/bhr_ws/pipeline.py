@@ -326,6 +326,11 @@ def run_stage1(run: Path, options: DemoOptions, emit: Say) -> dict[str, Any]:
             topics = ["joint_states", "egomotion/fixation", "egomotion/rotation", "babble/trial"]
             recorder = f"recorder_{bag_name}"
             recording = StageRecording.start(graph, bag, topics, timing, recorder, topics[:3], options.record_images)
+            # Every session's fixation starts at the image centre, as the first one's does: a fixation carried
+            # 100-200 px off it by the tracker's drift over earlier sessions moves differently with the same
+            # torso motion (the in-plane rotation and scale of the view move it by its distance from the centre),
+            # so sessions learned together would not share one view function (docs/design.md, "Stage 1").
+            graph.probe.call(Trigger, "/egomotion/reset", Trigger.Request(), timeout=30, resend_s=5.0)
             babbling = {"design": design, "trials": plan.trials, "steps": plan.steps, "seed": seed}
             name = f"babbler_{design}" + (f"_{session}" if session > 1 else "")
             relay = ProgressRelay.follow(graph.probe, name, BABBLER_MILESTONES, emit, f"  babbler ({design}): ")
