@@ -8,7 +8,9 @@ import time
 import cv2
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PointStamped
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from visualization_msgs.msg import ImageMarker
 
@@ -77,6 +79,33 @@ def test_sim_crawl_follows_the_joints_in_sim_time_with_truth_on_the_same_stamps(
     commands = ros_graph.probe.publisher("joint_commands", JointState)
     commands.publish(JointState(name=["r_elbow"], position=[0.4]))
     fixations.wait(1, timeout=15, predicate=lambda m: m.point.x > 3.0)
+
+
+def test_a_simulated_frame_is_stamped_with_the_time_of_the_pose_it_shows(ros_graph):
+    """The joint states here are true 37 ms before the /clock ticks they come with (the simulated time they were
+    taken at): each frame carries the stamp of the pose it rendered, not the node clock's tick."""
+    clock = ros_graph.probe.publisher("/clock", Clock, wait_subscribers=0)
+    poses = ros_graph.probe.publisher("sim/joint_states", JointState, wait_subscribers=0)
+    images = ros_graph.probe.subscribe("camera/image_raw", Image, IMAGE_QOS)
+    ros_graph.start("camera", {"source": "sim", "scene": "crawl", "rate_hz": 10.0, "use_sim_time": True})
+    lag_ns, tick_ns = 37_000_000, 10_000_000
+    pose_stamps: set[int] = set()
+    t = 1_000 * 1_000_000_000
+    deadline = time.monotonic() + 40
+    while len(images.messages) < 8:
+        assert time.monotonic() < deadline, f"{len(images.messages)} frames in 40 s"
+        t += tick_ns
+        clock.publish(Clock(clock=Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)))
+        pose = t - lag_ns
+        pose_stamps.add(pose)
+        msg = JointState(name=["r_elbow"], position=[0.2])
+        msg.header.stamp = Time(sec=pose // 1_000_000_000, nanosec=pose % 1_000_000_000)
+        poses.publish(msg)
+        time.sleep(0.005)
+    stamps = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in images.messages]
+    later = stamps[2:]  # the first frames may come before the first pose (the power-on pose, stamped now)
+    assert all(s in pose_stamps for s in later), "frames stamped with the node clock, not their pose's time"
+    assert all(b > a for a, b in itertools.pairwise(stamps))
 
 
 def test_sim_sit_publishes_marker_truth_with_the_image_stamps(ros_graph):

@@ -249,3 +249,46 @@ def test_the_robot_in_a_world_reads_its_rewired_mirrored_servo(ros_graph, tmp_pa
     assert read["l_elbow"] == pytest.approx(0.0, abs=0.006)
     assert images.wait(1, 30)[0].width == 640
     assert (tmp_path / "world" / "world.yaml").is_file()
+
+
+def test_simulated_readings_and_frames_are_stamped_when_they_were_true(ros_graph, tmp_path):
+    """Under sim time the readings carry the simulated time they were taken at.
+
+    The node clock is the last /clock processed (published every 10 ms of wall time, 20 ms simulated at twice
+    real time, and later still when the process is busy); stamped with it, the readings were a median 30 ms early
+    in the stage-1 graph. Here one joint swings at 1.5 rad/s and each reading is compared with the simulation's
+    own truth (``sim/joint_states``, stamped by the simulated clock) at its stamp.
+    """
+    truth = ros_graph.probe.subscribe("sim/joint_states", JointState, qos=200)
+    from bhr_ws.robot import start_robot
+
+    start_robot(ros_graph, scene="crawl", rtf=2.0, rate_hz=12.0)
+    states = wait_states(ros_graph)
+    pub = ros_graph.probe.publisher("joint_commands", JointState)
+    time.sleep(1.5)  # the driver's estimate of the simulated time needs a second of /clock
+    states.clear()
+    truth.clear()
+    for target in (0.5, -0.5) * 4:
+        pub.publish(JointState(name=["r_elbow"], position=[target], velocity=[1.5]))
+        time.sleep(0.6)
+
+    def series(messages):
+        stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in messages])
+        angle = np.array([positions_by_name(m).get("r_elbow", math.nan) for m in messages])
+        keep = np.isfinite(angle)
+        return stamps[keep], angle[keep]
+
+    t_read, read = series(list(states.messages))
+    t_true, true = series(list(truth.messages))
+    inside = (t_read > t_true[0] + 100_000_000) & (t_read < t_true[-1] - 100_000_000)
+    moving = np.abs(np.gradient(np.interp(t_read, t_true, true), t_read * 1e-9)) > 0.5
+    use = inside & moving
+    assert use.sum() >= 50, f"only {use.sum()} readings while the joint moved"
+    shifts_ms = np.arange(-60, 61, 2)
+    rms = [np.sqrt(np.mean((read[use] - np.interp(t_read[use] + s * 1e6, t_true, true)) ** 2)) for s in shifts_ms]
+    best = shifts_ms[int(np.argmin(rms))]
+    at_stamp = rms[list(shifts_ms).index(0)]
+    # Measured here: the truth 2 ms before the stamps (the reply comes after the read), 4 mrad off at the stamps;
+    # stamped with the node clock, 10 ms after them and 15-17 mrad off.
+    assert -8 <= best <= 6, f"readings match the truth {best} ms after their stamps (RMS {min(rms):.4f} rad)"
+    assert at_stamp < 0.009, f"readings {at_stamp:.4f} rad RMS off the truth at their stamps"
