@@ -131,7 +131,8 @@ def check_recording(bag: Path, trials: int) -> None:
 
     with open_bag(bag) as reader:
         markers = [msg.data for _, msg in reader.decoded(["/babble/trial"])]
-        first_trial = next(_stamp(msg) for _, msg in reader.decoded(["/babble/trial"]) if msg.data == 0)
+        # The marker has no header: its bag time (sim time, as the fixation's stamps).
+        first_trial = next(raw.timestamp for raw, msg in reader.decoded(["/babble/trial"]) if msg.data == 0)
         fixations = [(_stamp(msg), msg.point) for _, msg in reader.decoded(["/egomotion/fixation"])]
         fixation_stamps = {stamp for stamp, _ in fixations}
         rotations = [(_stamp(msg), msg.vector) for _, msg in reader.decoded(["/egomotion/rotation"])]
