@@ -172,7 +172,7 @@ class DynamixelDriver(Node):
             self.get_logger().debug(f"joint_commands: targets clamped to the limits for {clamped}")
 
     def _on_clock(self, msg: Clock) -> None:
-        self.sim_time.observe(msg.clock.sec * 1_000_000_000 + msg.clock.nanosec, time.monotonic_ns())
+        self.sim_time.observe(Time.from_msg(msg.clock).nanoseconds, time.monotonic_ns())
 
     def _reading_stamp(self):
         """The time a reading just taken was taken at, on the node's time base."""

@@ -4,8 +4,8 @@ Under ``use_sim_time`` a node's clock is the last ``/clock`` message it has proc
 simulation's publishing period (10 ms of wall time for ``ax12_sim``, 20 ms of simulated time at twice real time)
 and by however long the message waited in a busy executor. On a 2-core machine running the whole graph, a driver
 stamping each bus cycle's readings with its node clock stamped them a median 30 ms early (and in bursts of
-identical stamps after a stall), while the camera's frames were stamped on time. Stage 1 pairs the joints with the
-view by these stamps, and the babbling arms move about 1 rad/s.
+identical stamps after a stall). Stage 1 pairs the joints with the view by these stamps, and the babbling arms
+move about 1 rad/s.
 
 A simulation whose time runs at a steady rate against this machine's monotonic clock (``ax12_sim``'s does: it
 *is* ``monotonic * real_time_factor``) can be read between messages: each ``/clock`` message ``s_i`` processed at
@@ -24,6 +24,7 @@ docs/design.md, "Robot I/O".
 from __future__ import annotations
 
 import collections
+import itertools
 
 import numpy as np
 
@@ -112,7 +113,9 @@ class SimTimeEstimate:
         if self._rate is None or monotonic_ns - last_m > self._stale_ns:
             return floor
         b = self._rate
-        recent = [(m, s) for m, s in self._seen if last_m - m <= self._envelope_ns]
+        # The newest messages only (a minute of them is kept for the rate): walk back from the end.
+        recent = list(itertools.takewhile(lambda ms: last_m - ms[0] <= self._envelope_ns, reversed(self._seen)))
+        recent.reverse()
         offset = max(s - b * m for m, s in recent)
         if offset - (last_s - b * last_m) > self._max_delay_ns:
             return floor

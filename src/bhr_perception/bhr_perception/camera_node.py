@@ -101,7 +101,7 @@ class CameraNode(Node):
 
     def _on_joint_states(self, msg: JointState) -> None:
         # The pose's stamp is on the simulation's time base: it stamps frames only when this node runs on it too.
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec if self._sim_time else 0
+        stamp_ns = Time.from_msg(msg.header.stamp).nanoseconds if self._sim_time else 0
         for name in self._view.follow(msg.name, msg.position, stamp_ns or None):
             self.get_logger().warning(f"joint {name!r} on joint states is not in the robot description; ignored")
 
